@@ -191,7 +191,6 @@ def patched(unroll: int, stage_loop: bool):
 
 def build(variant: str, B: int, steps: int, dtype: str):
     """Compiled ``W.Boundjax`` for one variant (engine objects and function for "engine")."""
-    import jax
 
     from boundjax.engine.simulate import rollout
 
@@ -200,10 +199,10 @@ def build(variant: str, B: int, steps: int, dtype: str):
     if kind != "shipped":
         scn = with_trig(scn, kind, barrier)
     fn = None
-    if unroll > 1 or stage_loop:  # a fresh jit: jit's trace cache would ignore the patch
-        fn = jax.jit(lambda sim, s: jax.vmap(functools.partial(rollout, sim))(s), static_argnums=0)
+    if unroll > 1 or stage_loop:  # a fresh function: jit's trace cache would ignore the patch
+        fn = lambda sim, s: rollout(sim, s)  # noqa: E731
     with patched(unroll, stage_loop):
-        return W.Boundjax(scn, spec.sim, fn)
+        return W.Boundjax(scn, spec.sim, fn, spec)
 
 
 # --- optimized-HLO op counts ------------------------------------------------------------

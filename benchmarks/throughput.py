@@ -9,8 +9,8 @@ the rounds, each implementation stopped once it has used ``--budget`` seconds), 
 drift on a shared machine hits all alike:
 
   engine    boundjax's kernel through the batched API that sweep uses
-            (``engine.batching.BatchRunner`` on ``rollout_batch``: every metric and
-            assumption flag), ``--devices`` host devices; compile apart
+            (``engine.batching.BatchRunner`` on ``rollout``, unswept leaves shared: every
+            metric and assumption flag), ``--devices`` host devices; compile apart
   command   ``boundjax sweep sweeps/reference_workload.toml --rows N --no-figures`` as a
             subprocess of the real CLI (fresh process: imports, table, compile or cache,
             Parquet writes); the rate of the process's wall time and the sweep's own
@@ -52,7 +52,7 @@ class Case:
         self.calls, self.compile_s = {}, {}
         p = T.params(scn, dtype)
         if "engine" in impls:
-            bj = W.Boundjax(scn, spec.sim)
+            bj = W.Boundjax(scn, spec.sim, spec=spec)
             self.calls["engine"], self.compile_s["engine"] = bj, bj.compile_s
         if "numpy" in impls:
             self.calls["numpy"] = lambda: W.run_numpy(p, steps)

@@ -14,7 +14,7 @@ batched Scenario into NumPy arrays ``[B]`` cast to the run's dtype.
 
     run_numpy(p, n_steps)     NumPy, vectorized over the batch, Python loop over time
     run_numba(p, n_steps)     Numba @njit(parallel=True): prange over rows, time inside
-    Boundjax(scn, sim)        boundjax's jit(vmap(scan)), compiled once, sharded like sweep.py
+    Boundjax(scn, sim, spec)  boundjax's BatchRunner, compiled once, sharded like sweep
 
 Each returns a dict of ``[B]`` arrays: mae, rmse, max_abs_e, diverged, n_samples.
 
@@ -316,23 +316,26 @@ def numba_compile(dtype: str) -> float:
 
 
 class Boundjax:
-    """boundjax on a batched Scenario: ``rollout_batch.lower(sim, scn).compile()`` once
-    (``compile_s``), the batch padded to a multiple of the device count and sharded over
-    ``jax.devices()`` as boundjax/sweep.py does. Calling it runs and returns metrics.
+    """boundjax on a batched Scenario through ``engine.batching.BatchRunner``, as
+    ``boundjax sweep`` runs it: compiled once (``compile_s``), the batch padded and sharded
+    over ``jax.devices()``, the leaves no axis of the reference spec sets passed once,
+    unbatched (``config.sweep.shared_leaves``). Calling it runs and returns metrics.
 
-    ``fn`` replaces ``rollout_batch`` (the roofline experiments pass a fresh jit of the
-    same function, so that a patched integrator is traced anew, not taken from jit's cache).
+    ``fn`` replaces the one-trajectory ``rollout`` (the roofline experiments pass a fresh
+    function, so that a patched integrator is traced anew, not taken from jit's cache).
     """
 
-    def __init__(self, scn, sim, fn=None):
+    def __init__(self, scn, sim, fn=None, spec=None):
         import jax
 
-        from boundjax.engine.batching import BatchRunner
-        from boundjax.engine.simulate import rollout_batch
+        from boundjax.config import sweep as specmod
+        from boundjax.engine.batching import BatchRunner, constant_leaves
+        from boundjax.engine.simulate import rollout
 
         self.B = int(np.asarray(scn.Ts).shape[0])
+        shared = constant_leaves(scn) if spec is None else specmod.shared_leaves(spec, CONTROLLER)
         t0 = time.perf_counter()
-        self.runner = BatchRunner(sim, scn, fn=fn or rollout_batch)
+        self.runner = BatchRunner(sim, scn, fn=fn or rollout, shared=shared)
         self.compile_s = time.perf_counter() - t0
         self.scn = jax.block_until_ready(self.runner.place(scn))
 

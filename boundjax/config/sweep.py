@@ -466,6 +466,18 @@ def broadcast(tree: Any, n: int) -> Any:
     )
 
 
+def shared_leaves(spec: SweepSpec, controller: str) -> Any:
+    """``batching.BatchRunner``'s ``shared`` for ``batch``: True for every leaf of the
+    controller's scenario that no axis sets (the same in every row of every chunk)."""
+    mask = jax.tree.map(lambda _: True, spec.nominal(controller))
+    for a in spec.axes:
+        loc = a.path.location(controller)
+        if loc is not None:
+            leaf = tuple(step for step in loc if not isinstance(step, int))  # x0, not x0[i]
+            mask = paths.replace_at(mask, leaf, False)
+    return mask
+
+
 def batch(spec: SweepSpec, controller: str, table) -> Scenario:
     """The batched ``Scenario`` of ``table``'s rows for one controller (every leaf [n, ...]).
 

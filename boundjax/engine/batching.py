@@ -2,7 +2,11 @@
 benchmarks share.
 
 A batch of N trajectories runs as fixed-size chunks (the last one padded by repeating its
-last row), so one executable serves every chunk. Each chunk is sharded along its leading
+last row), so one executable serves every chunk. What is not swept is not batched: a leaf
+that is the same in every row (``shared``: the plant's constants, Ts, the unswept gains)
+is passed once, unbatched, so the scan body reads a scalar where it would stream an
+``[N]`` array from memory at every use (reference workload, 19 of its 32 leaves: 1.5x
+the trajectory-steps per second in either dtype). Each chunk is sharded along its leading
 axis over ``jax.devices()``; on a CPU host ``XLA_FLAGS=--xla_force_host_platform_device_count=K``
 (the CLI sets it) makes K devices of the cores. Within a device the rows run as
 ``lax.map`` over sub-chunks of about ``sub_rows`` rows (a multiple of the SIMD width):
@@ -15,7 +19,7 @@ Example:
     >>> from boundjax.engine.simulate import stack
     >>> scn, sim = examples.example1(switching="tanh", n_steps=50)
     >>> batch = stack([scn, scn, scn])
-    >>> runner = BatchRunner(sim, batch)
+    >>> runner = BatchRunner(sim, batch, shared=constant_leaves(batch))
     >>> metrics, trace = runner(batch)
     >>> metrics.mae.shape
     (3,)
@@ -30,7 +34,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from boundjax.engine.ranges import check_tree
-from boundjax.engine.simulate import Sim, check_dtype, rollout_batch
+from boundjax.engine.simulate import Sim, check_dtype, rollout
 
 AXIS = "batch"
 SIMD_ROWS = 16  # rows per sub-chunk are a multiple of this (AVX-512: 16 float32 lanes)
@@ -85,15 +89,44 @@ def sub_chunks(n_local: int, target: int = SUB_ROWS) -> tuple[int, int]:
     return count, round_up(rows, SIMD_ROWS) if n_local > SIMD_ROWS else rows
 
 
-def mapped(fn, sim: Sim, count: int, rows: int):
-    """One device's batch ``[count * rows, ...]`` as ``lax.map`` over ``count`` sub-chunks
-    of ``fn(sim, sub_chunk)``; outputs concatenated back to ``[count * rows, ...]``."""
+def same_rows(a: Any) -> bool:
+    """Whether every row of a batched leaf equals its first (NaN equal to NaN)."""
+    a = np.asarray(a)
+    same = a == a[:1]
+    if np.issubdtype(a.dtype, np.floating):
+        same |= np.isnan(a) & np.isnan(a[:1])
+    return bool(np.all(same))
 
-    def local(scn):
-        if count == 1:
-            return fn(sim, scn)
-        split = jax.tree.map(lambda a: a.reshape(count, rows, *a.shape[1:]), scn)
-        out = jax.lax.map(lambda part: fn(sim, part), split)
+
+def constant_leaves(tree: Any) -> Any:
+    """A pytree of bools: True where a batched leaf is the same in every row (a candidate
+    for ``BatchRunner``'s ``shared`` when the batch is all there is; a sweep's chunks take
+    theirs from the spec, since a swept field can be constant within one chunk)."""
+    return jax.tree.map(same_rows, tree)
+
+
+def mapped(fn, sim: Sim, count: int, rows: int, axes: Any):
+    """One device's batch as ``lax.map`` over ``count`` sub-chunks of ``rows`` rows of
+    ``vmap(fn)``, outputs concatenated back to ``[count * rows, ...]``. ``axes``: vmap's
+    ``in_axes`` (0, or None for a shared leaf); the local function takes the flat leaves."""
+    is_none = lambda a: a is None  # noqa: E731  (None is an empty pytree otherwise)
+    batched = [ax is not None for ax in jax.tree.leaves(axes, is_leaf=is_none)]
+    treedef = jax.tree.structure(axes, is_leaf=is_none)
+
+    def local(*leaves):
+        def run(rows_part, n):  # the batched leaves of n rows, in order
+            it = iter(rows_part)
+            scn = treedef.unflatten(
+                [next(it) if b else a for a, b in zip(leaves, batched, strict=True)]
+            )
+            return jax.vmap(lambda one: fn(sim, one), in_axes=(axes,), axis_size=n)(scn)
+
+        mine = [a for a, b in zip(leaves, batched, strict=True) if b]
+        if count == 1 or not mine:  # every leaf shared: one vmap over every row
+            return run(mine, count * rows)
+        out = jax.lax.map(
+            lambda part: run(part, rows), [a.reshape(count, rows, *a.shape[1:]) for a in mine]
+        )
         return jax.tree.map(lambda a: a.reshape(count * rows, *a.shape[2:]), out)
 
     return local
@@ -106,9 +139,13 @@ class BatchRunner:
         sim: the structure.
         example: a batched scenario of the chunk's structure (leaves ``[N, ...]``); N is
             rounded up so that every device gets the same whole number of sub-chunks.
-        fn: the jitted ``fn(sim, scn)`` to compile (benchmarks pass variants).
+        fn: the one-trajectory ``fn(sim, scn)`` that is vmapped (benchmarks pass variants).
         sub_rows: target rows per sub-chunk on a device (see ``sub_chunks``).
         options: XLA compiler options (default: ``CPU_OPTIONS`` on a CPU backend).
+        shared: a pytree of bools with ``example``'s structure (see ``constant_leaves``):
+            True for a leaf that is the same in every row of every batch run; it is
+            passed once, unbatched (row 0), and a batch where it varies is refused by
+            name. None: every leaf batched.
 
     Calling it with a batch of at most ``size`` rows pads, shards, runs and returns
     ``(Metrics, Trace | None)`` on the host, cut back to the rows given.
@@ -118,37 +155,63 @@ class BatchRunner:
         self,
         sim: Sim,
         example: Any,
-        fn=rollout_batch,
+        fn=rollout,
         sub_rows: int = SUB_ROWS,
         options: dict | None = None,
+        shared: Any = None,
     ):
         check_dtype(sim)
         check_tree(example, "scenario")
         self.sim = sim
+        paths, self._treedef = jax.tree_util.tree_flatten_with_path(example)
+        self._names = [jax.tree_util.keystr(p) for p, _ in paths]
+        flags = [False] * len(paths) if shared is None else jax.tree.leaves(shared)
+        if len(flags) != len(paths):
+            raise ValueError(
+                f"shared has {len(flags)} leaves; accepted: one per leaf of the example "
+                f"({len(paths)})"
+            )
+        self._shared = [bool(f) for f in flags]
+        axes = self._treedef.unflatten([None if f else 0 for f in self._shared])
         n_dev = len(jax.devices())
         count, rows = sub_chunks(-(-batch_size(example) // n_dev), sub_rows)
         self.size = n_dev * count * rows
         self.sharding = sharding()
-        spec = PartitionSpec(AXIS)
+        self._replicated = NamedSharding(self.sharding.mesh, PartitionSpec())
+        specs = tuple(PartitionSpec() if f else PartitionSpec(AXIS) for f in self._shared)
         body = jax.shard_map(  # rows are independent: no collectives, no vma typing
-            mapped(fn, sim, count, rows),
+            mapped(fn, sim, count, rows, axes),
             mesh=self.sharding.mesh,
-            in_specs=spec,
-            out_specs=spec,
+            in_specs=specs,
+            out_specs=PartitionSpec(AXIS),
             check_vma=False,
         )
         if options is None:
             options = CPU_OPTIONS if jax.default_backend() == "cpu" else {}
-        lowered = jax.jit(body).lower(self.place(example))
+        lowered = jax.jit(body).lower(*self.place(example))
         self.compiled = lowered.compile(compiler_options=options or None)
 
-    def place(self, scn: Any) -> Any:
-        """Pad to ``size`` rows and put on the devices."""
-        return jax.device_put(pad(scn, self.size), self.sharding)
+    def place(self, scn: Any) -> tuple:
+        """The flat leaves on the devices: batched ones padded to ``size`` rows and split,
+        shared ones as row 0, replicated (refused by name if they vary between rows)."""
+        leaves = self._treedef.flatten_up_to(scn)
+        out = []
+        for name, a, shared in zip(self._names, leaves, self._shared, strict=True):
+            a = np.asarray(a)
+            if shared:
+                if not same_rows(a):
+                    raise ValueError(
+                        f"scenario{name} varies between rows; accepted: the same value in "
+                        "every row (the runner was compiled with it shared)"
+                    )
+                out.append(jax.device_put(a[0], self._replicated))
+            else:
+                out.append(jax.device_put(pad(a, self.size), self.sharding))
+        return tuple(out)
 
-    def run_placed(self, placed: Any):
+    def run_placed(self, placed: tuple):
         """Run an already placed batch (benchmarks time this); results stay on device."""
-        return self.compiled(placed)
+        return self.compiled(*placed)
 
     def submit(self, scn: Any):
         """Pad, place and start a batch of at most ``size`` rows; returns at once (JAX
@@ -157,7 +220,7 @@ class BatchRunner:
         n = batch_size(scn)
         if n > self.size:
             raise ValueError(f"batch of {n} rows exceeds the compiled chunk of {self.size}")
-        return self.compiled(self.place(scn)), n
+        return self.compiled(*self.place(scn)), n
 
     @staticmethod
     def collect(submitted) -> Any:

@@ -36,16 +36,15 @@ class Accumulator:
     sign_changes: Any
     peak_u: Any
     energy: Any
-    diverged: Any
-    t_diverged: Any
-    max_abs_f: Any
+    diverged: Any  # the time of divergence is n Ts: n stops at the sample that diverged
+    max_abs_f: Any  # the plant extremes propagate NaN and inf: a non-finite one at a
+    # live sample leaves them non-finite, and the flags unknown
     min_g: Any
     max_g: Any
     max_abs_d: Any
     max_abs_x2: Any
     max_abs_xd1: Any
     max_abs_xd2: Any
-    unknown: Any  # a live sample saw a non-finite f, g, d or x2: the flags are unknown
 
 
 @pytree_dataclass
@@ -110,7 +109,6 @@ def init(dtype) -> Accumulator:
         peak_u=z,
         energy=z,
         diverged=jnp.zeros((), bool),
-        t_diverged=inf,
         max_abs_f=z,
         min_g=inf,
         max_g=-inf,
@@ -118,23 +116,25 @@ def init(dtype) -> Accumulator:
         max_abs_x2=z,
         max_abs_xd1=z,
         max_abs_xd2=z,
-        unknown=jnp.zeros((), bool),
     )
 
 
-def update(acc: Accumulator, *, t, Ts, e, u, f, g, d, x2, xd1, xd2, band, transient, seen=None):
+def extremes(xs, f, g, d):
+    """What the assumption flags need from one evaluation of the plant (state components
+    ``xs``, f, g, d), as quantities whose maxima are taken: (|f|, -g, g, |d|, |x2|)
+    (``-g`` so that its maximum is min g); d None: |d| left out (the caller has it)."""
+    x2 = xs[1] if len(xs) > 1 else jnp.zeros_like(f)
+    seen = (jnp.abs(f), -g, g, jnp.abs(x2))
+    return seen if d is None else (*seen[:3], jnp.abs(d), seen[3])
+
+
+def update(acc: Accumulator, *, t, Ts, e, u, seen, xd1, xd2, band, transient):
     """Add the sample at t_k. Samples after divergence are not counted.
 
-    f, g, d, x2 are the plant's at the sample; ``seen`` the maxima of (|f|, -g, g, |d|,
-    |x2|) over the integrator's other stages of the sample's interval (None: none), so the
-    assumption extremes cover every point where the plant was evaluated."""
-    if seen is not None:
-        f_abs, g_neg, g_pos, d_abs, x2_abs = seen
-        f = jnp.maximum(jnp.abs(f), f_abs)  # |f| from here on
-        g_lo, g_hi = jnp.minimum(g, -g_neg), jnp.maximum(g, g_pos)
-        d, x2 = jnp.maximum(jnp.abs(d), d_abs), jnp.maximum(jnp.abs(x2), x2_abs)
-    else:
-        g_lo = g_hi = g
+    ``seen``: the maxima of ``extremes`` over the sample and the integrator's stages of
+    its interval, so the assumption extremes cover every point where the plant was
+    evaluated (or the sample instants only, as the rollout's ``flags`` say)."""
+    f_abs, g_neg, g_pos, d_abs, x2_abs = seen
     live = ~acc.diverged
     w = live.astype(acc.n.dtype)  # a select on 1.0/0.0 would be float64 under x64
 
@@ -168,23 +168,19 @@ def update(acc: Accumulator, *, t, Ts, e, u, f, g, d, x2, xd1, xd2, band, transi
         peak_u=mx(acc.peak_u, jnp.abs(u)),
         energy=add(acc.energy, u * u * Ts),
         diverged=acc.diverged,
-        t_diverged=acc.t_diverged,
-        max_abs_f=mx(acc.max_abs_f, jnp.abs(f)),
-        min_g=mn(acc.min_g, g_lo),
-        max_g=mx(acc.max_g, g_hi),
-        max_abs_d=mx(acc.max_abs_d, jnp.abs(d)),
-        max_abs_x2=mx(acc.max_abs_x2, jnp.abs(x2)),
+        max_abs_f=mx(acc.max_abs_f, f_abs),
+        min_g=mn(acc.min_g, -g_neg),
+        max_g=mx(acc.max_g, g_pos),
+        max_abs_d=mx(acc.max_abs_d, d_abs),
+        max_abs_x2=mx(acc.max_abs_x2, x2_abs),
         max_abs_xd1=mx(acc.max_abs_xd1, jnp.abs(xd1)),
         max_abs_xd2=mx(acc.max_abs_xd2, jnp.abs(xd2)),
-        unknown=acc.unknown | (live & ~jnp.isfinite(f + g_lo + g_hi + d + x2)),
     )
 
 
-def mark_diverged(acc: Accumulator, diverged, t) -> Accumulator:
-    """Record divergence first seen at time t (idempotent once diverged)."""
-    new = diverged & ~acc.diverged
-    t_diverged = jnp.where(new, t, acc.t_diverged)
-    return dataclasses.replace(acc, diverged=acc.diverged | diverged, t_diverged=t_diverged)
+def mark_diverged(acc: Accumulator, diverged) -> Accumulator:
+    """Record divergence (idempotent once diverged): no later sample is counted."""
+    return dataclasses.replace(acc, diverged=acc.diverged | diverged)
 
 
 def _holds(ok, bound, unknown):
@@ -210,7 +206,8 @@ def finalize(
     never = ~(jnp.abs(acc.e_last) <= band) | acc.diverged
     settled = jnp.where(never, jnp.inf, settled)
     b = {k: jnp.asarray(v) for k, v in bounds.items()}
-    unknown = acc.unknown
+    plant_extremes = acc.max_abs_f + acc.min_g + acc.max_g + acc.max_abs_d + acc.max_abs_x2
+    unknown = ~jnp.isfinite(plant_extremes)  # a live sample saw a non-finite f, g, d or x2
     L = jnp.asarray(loop_gain, acc.n.dtype)
     return Metrics(
         n_samples=acc.n,
@@ -229,7 +226,7 @@ def finalize(
         peak_u=acc.peak_u,
         energy=acc.energy,
         diverged=acc.diverged,
-        diverge_time=acc.t_diverged,
+        diverge_time=jnp.where(acc.diverged, acc.n * Ts, jnp.inf),
         max_abs_f=acc.max_abs_f,
         min_g=acc.min_g,
         max_g=acc.max_g,

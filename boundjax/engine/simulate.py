@@ -30,7 +30,7 @@ import numpy as np
 
 from boundjax.engine import metrics as M
 from boundjax.engine.controllers import tracking_error
-from boundjax.engine.integrators import METHODS, integrate
+from boundjax.engine.integrators import METHODS, integrate, stage_times
 from boundjax.engine.plants import f_and_g, state_rate
 from boundjax.engine.pytree import pytree_dataclass
 from boundjax.engine.ranges import ANY, NON_NEGATIVE, POSITIVE, Range, check_tree
@@ -171,26 +171,18 @@ def _rate(plant, xs, f, g, v):
     return _split(state_rate(plant, jnp.stack(xs), f, g, v))
 
 
-def seen_by_plant(xs, f, g, d):
-    """What the assumption flags need from one evaluation of the plant, as maxima:
-    (|f|, -g, g, |d|, |x2|) (``-g`` so that its maximum is min g)."""
-    x2 = xs[1] if len(xs) > 1 else jnp.zeros_like(f)
-    return (jnp.abs(f), -g, g, jnp.abs(d), jnp.abs(x2))
-
-
-def _nothing_seen(dtype):
-    return (jnp.full((), -jnp.inf, dtype),) * 5
-
-
 def _rhs_held(scn, u, observe: bool):
-    """Plant right-hand side with u held: d(t) evaluated at each stage, and (``observe``)
-    what the plant saw there (``seen_by_plant``) for the assumption flags."""
+    """Plant right-hand side with u held, and (``observe``) what the plant saw there
+    (``metrics.extremes``): ``rhs(xs, t, d)`` with d evaluated by the caller once per
+    distinct stage time (``integrate``'s ``inputs``; |d| left to the caller), or
+    ``rhs(xs, t)`` evaluating d(t) itself."""
 
-    def rhs(xs, t):
+    def rhs(xs, t, d=None):
+        given = d is not None
+        d = d if given else scn.disturbance(t)
         f, g = f_and_g(scn.plant, jnp.stack(xs), t)
-        d = scn.disturbance(t)
         rate = _rate(scn.plant, xs, f, g, u + d)
-        return (rate, seen_by_plant(xs, f, g, d)) if observe else rate
+        return (rate, M.extremes(xs, f, g, None if given else d)) if observe else rate
 
     return rhs
 
@@ -207,7 +199,7 @@ def _rhs_continuous(scn, observe: bool):
         f, g = f_and_g(scn.plant, x, t)
         d = scn.disturbance(t)
         rates = (_rate(scn.plant, xs, f, g, u + d), scn.controller.adapt(c, y, ref, t, u))
-        return (rates, seen_by_plant(xs, f, g, d)) if observe else rates
+        return (rates, M.extremes(xs, f, g, d)) if observe else rates
 
     return rhs
 
@@ -219,36 +211,58 @@ def _finite(tree):
     )
 
 
-def _ahead(scn, xs, t):
+def _stage_offsets(sim: Sim) -> tuple:
+    """The stage offsets a (times t + a h) at which the sampled rollout evaluates d ahead
+    (``integrate``'s ``inputs``): RK4's t + h/2 and t + h, Euler's t + h; none where the
+    integrator evaluates d itself (continuous mode, several substeps)."""
+    return stage_times(sim.integrator) if sim.mode == "sampled" and sim.substeps == 1 else ()
+
+
+def _ahead(sim, scn, xs, t, d_stages):
     """What sample t needs before its control: the reference (x_d, x_d', x_d''), the
-    sensor noise, d(t) and the plant's (f, g) at (x, t). Evaluated at the end of the
-    previous sample and carried: as loop-carried values XLA:CPU reads them from memory,
-    where computed in the body its fusion re-computes their sin/cos inside every metric
-    that consumes them. (f, g, d) serve both the metrics and RK4's first stage."""
+    sensor noise, d(t), the plant's (f, g) at (x, t) and d at the sample's later stage
+    times. Evaluated at the end of the previous sample and carried: a loop-carried value
+    is computed once, where consumers in the same body would each re-compute its sin/cos
+    (XLA:CPU's fusion duplicates cheap-op polynomials). (f, g, d) serve both the metrics
+    and RK4's first stage; d(t) is the previous sample's last stage value (t - h + h)."""
     f, g = f_and_g(scn.plant, jnp.stack(xs), t)
-    return derivatives(scn.reference, t), scn.noise(t), scn.disturbance(t), f, g
+    d = d_stages[-1] if d_stages else scn.disturbance(t)
+    h = scn.Ts / sim.substeps
+    later = tuple(scn.disturbance(t + a * h) for a in _stage_offsets(sim))
+    return derivatives(scn.reference, t), scn.noise(t), d, f, g, later
 
 
 def _advance(sim, scn, xs, c, t, ahead):
     """One sample's control and integration: ``(u, xs_next, c_next, seen)``; ``seen``: the
-    maxima of ``seen_by_plant`` over the integrator's stages after the sample's own."""
+    maxima of ``metrics.extremes`` over the sample and, with ``flags = "stages"``, every
+    later stage of the integrator in its interval."""
     ctrl, h = scn.controller, scn.Ts / sim.substeps
-    ref, noise, d, f, g = ahead
+    ref, noise, d, f, g, d_later = ahead
     y = jnp.stack([xs[0] + noise, *xs[1:]])  # not x.at[0].add: XLA keeps that a scatter
-    nothing = _nothing_seen(d.dtype) if sim.flags == "stages" else None
+    observe = sim.flags == "stages"
+    seen = M.extremes(xs, f, g, d)  # the sample's own; the stages' maxima start from it
     if sim.mode == "continuous":
         u = ctrl.control(c, y, ref, t)
-        out = integrate(
-            _rhs_continuous(scn, nothing is not None), (xs, c), t, h, *_steps(sim), observed=nothing
-        )
-        (xs_next, c_next), seen = out if nothing is not None else (out, None)
+        rhs = _rhs_continuous(scn, observe)
+        out = integrate(rhs, (xs, c), t, h, *_steps(sim), observed=seen if observe else None)
+        (xs_next, c_next), seen = out if observe else (out, seen)
         return u, xs_next, c_next, seen
     u, c_next = ctrl.step(c, y, ref, t, scn.Ts)
     k1 = _rate(scn.plant, xs, f, g, u + d)  # the first stage, from the shared f, g, d
-    rhs = _rhs_held(scn, u, nothing is not None)
-    out = integrate(rhs, xs, t, h, *_steps(sim), k1=k1, observed=nothing)
-    xs_next, seen = out if nothing is not None else (out, None)
-    return u, xs_next, c_next, seen
+    rhs = _rhs_held(scn, u, observe)
+    inputs, observed = None, seen if observe else None
+    if d_later:  # d at t + h/2 (RK4) and t + h, evaluated ahead, once each
+        d_at = dict(zip(_stage_offsets(sim), d_later, strict=True))
+        inputs = (d_at[0.5], d_at[0.5], d_at[1.0]) if sim.integrator == "rk4" else None
+        observed = (*seen[:3], seen[4]) if observe else None  # |d| from d_later, here
+    out = integrate(rhs, xs, t, h, *_steps(sim), k1=k1, observed=observed, inputs=inputs)
+    if not observe:
+        return u, out, c_next, seen
+    xs_next, stages = out
+    if d_later:  # |d| over the sample and its later stage times
+        d_abs = functools.reduce(jnp.maximum, [jnp.abs(v) for v in d_later], seen[3])
+        stages = (*stages[:3], d_abs, stages[3])
+    return u, xs_next, c_next, stages
 
 
 def _steps(sim: Sim) -> tuple:
@@ -261,7 +275,7 @@ def _sample(sim: Sim, scn: Scenario):
 
     def sample(carry, k):
         xs, c, acc, ahead = carry
-        ref, _, d, f, g = ahead
+        ref, *_, d_later = ahead
         x, t = jnp.stack(xs), k * Ts
         u, xs_next, c_next, seen = _advance(sim, scn, xs, c, t, ahead)
         e, _ = tracking_error(x, ref)
@@ -271,28 +285,24 @@ def _sample(sim: Sim, scn: Scenario):
             Ts=Ts,
             e=e,
             u=u,
-            f=f,
-            g=g,
-            d=d,
-            x2=xs[1] if len(xs) > 1 else jnp.zeros_like(e),
+            seen=seen,
             xd1=ref[1],
             xd2=ref[2],
             band=scn.band,
             transient=scn.transient,
-            seen=seen,
         )
         ok = _finite((xs_next, c_next, u))
         x_max = jnp.broadcast_to(jnp.asarray(scn.x_max), (len(xs_next),))  # one, or per state
         inside = [jnp.abs(a) <= x_max[i] for i, a in enumerate(xs_next)]
         ok = functools.reduce(jnp.logical_and, inside, ok)
-        acc = M.mark_diverged(acc, ~ok, t + Ts)
+        acc = M.mark_diverged(acc, ~ok)
         keep = acc.diverged
         xs_next, c_next = jax.tree.map(
             lambda new, old: jnp.where(keep, old, new), (xs_next, c_next), (xs, c)
         )
         s = ctrl.surface(x, ref)
         record = Trace(t=t, x=x, xd=ref[0], e=e, s=s, u=u, V=0.5 * s * s)
-        return (xs_next, c_next, acc, _ahead(scn, xs_next, (k + 1) * Ts)), record
+        return (xs_next, c_next, acc, _ahead(sim, scn, xs_next, (k + 1) * Ts, d_later)), record
 
     return jax.checkpoint(sample) if sim.checkpoint else sample
 
@@ -312,7 +322,7 @@ def rollout(sim: Sim, scn: Scenario):
     scn = jax.tree.map(lambda a: jnp.asarray(a, dtype), scn)
     sample = _sample(sim, scn)
     xs0 = _split(scn.x0)
-    ahead0 = _ahead(scn, xs0, jnp.zeros((), dtype))
+    ahead0 = _ahead(sim, scn, xs0, jnp.zeros((), dtype), ())
     carry0 = (xs0, scn.controller.init(scn.x0), M.init(dtype), ahead0)
     ks = jnp.arange(sim.n_steps, dtype=dtype)
     if sim.trace_every == 0:

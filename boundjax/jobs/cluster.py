@@ -243,7 +243,11 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
         compile_s = 0.0
         if key not in _CACHE:
             t0 = time.perf_counter()
-            _CACHE[key] = batching.BatchRunner(spec.sim, batching.pad(scn, task.chunk_size))
+            _CACHE[key] = batching.BatchRunner(
+                spec.sim,
+                batching.pad(scn, task.chunk_size),
+                shared=specmod.shared_leaves(spec, task.controller),
+            )
             compile_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         metrics, _ = _CACHE[key](scn)

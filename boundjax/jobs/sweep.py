@@ -254,7 +254,11 @@ def _compute(spec, table, writer: Writer, progress: bool, client, label: str) ->
             if name not in runners:
                 bar.compiling(name)
                 t0 = time.perf_counter()
-                runners[name] = batching.BatchRunner(spec.sim, batching.pad(scn, m.chunk_size))
+                runners[name] = batching.BatchRunner(
+                    spec.sim,
+                    batching.pad(scn, m.chunk_size),
+                    shared=specmod.shared_leaves(spec, name),
+                )
                 compile_s += time.perf_counter() - t0
                 bar.compiled(time.perf_counter() - t0)
             submitted = runners[name].submit(scn)

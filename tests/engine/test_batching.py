@@ -1,0 +1,76 @@
+"""BatchRunner: shared (unbatched) leaves, stage inputs of the integrator."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from boundjax.engine import examples
+from boundjax.engine.batching import BatchRunner, constant_leaves, same_rows
+from boundjax.engine.integrators import integrate
+from boundjax.engine.pytree import replace
+from boundjax.engine.signals import Sines
+from boundjax.engine.simulate import simulate_batch, stack
+
+jax.config.update("jax_enable_x64", True)
+
+
+def _batch(n=7, n_steps=300):
+    """Example 2 (cart-pole, tanh) with x0, q and the disturbance phase varying by row."""
+    scn, sim = examples.example2(switching="tanh", n_steps=n_steps, integrator="rk4")
+    rows = []
+    for i in range(n):
+        ctrl = replace(scn.controller, switching=replace(scn.controller.switching, q=20.0 + 5 * i))
+        rows.append(
+            replace(
+                scn,
+                x0=np.array([0.05 * i - 0.1, 0.0]),
+                controller=ctrl,
+                disturbance=replace(scn.disturbance, phase=0.3 * i),
+            )
+        )
+    return stack(rows), sim
+
+
+def test_shared_leaves_give_the_rows_of_the_fully_batched_run():
+    batch, sim = _batch()
+    shared = constant_leaves(batch)
+    assert sum(jax.tree.leaves(shared)) > 10 and not shared.x0  # most leaves are constant
+    got, _ = BatchRunner(sim, batch, shared=shared)(batch)
+    want, _ = simulate_batch(batch, sim)
+    for name in ("mae", "rmse", "max_abs_e", "tv_u", "max_abs_f", "min_g", "n_samples"):
+        np.testing.assert_allclose(
+            getattr(got, name), np.asarray(getattr(want, name)), rtol=1e-11, err_msg=name
+        )
+
+
+def test_a_shared_leaf_that_varies_is_refused_by_name():
+    batch, sim = _batch(n=3, n_steps=20)
+    runner = BatchRunner(sim, batch, shared=constant_leaves(batch))
+    m = np.asarray(batch.plant.m).copy()
+    m[1] = 0.2
+    with pytest.raises(ValueError, match=r"scenario\.plant\.m varies between rows"):
+        runner(replace(batch, plant=replace(batch.plant, m=m)))
+
+
+def test_same_rows_counts_nan_as_equal():
+    assert same_rows(np.array([np.nan, np.nan])) and not same_rows(np.array([1.0, np.nan]))
+
+
+def test_one_evaluation_per_distinct_stage_time_is_exact():
+    """RK4 reading d at t + h/2 and t + h from ``inputs`` steps exactly as the right-hand
+    side evaluating d(t) at each of its stages."""
+    d = Sines(0.7, 3.0, 0.4)
+
+    def rhs(z, t, w=None):
+        w = d(t) if w is None else w
+        return (z[1], -jnp.sin(z[0]) + w)
+
+    z, t, h = (jnp.float64(0.3), jnp.float64(-0.2)), jnp.float64(1.7), jnp.float64(0.01)
+    k1 = rhs(z, t)
+    mid, end = d(t + 0.5 * h), d(t + 1.0 * h)
+    given = integrate(rhs, z, t, h, 1, "rk4", k1=k1, inputs=(mid, mid, end))
+    itself = integrate(rhs, z, t, h, 1, "rk4", k1=k1)
+    assert [float(a) for a in given] == [float(a) for a in itself]
+    with pytest.raises(ValueError, match="inputs need n == 1"):
+        integrate(rhs, z, t, h, 2, "rk4", k1=k1, inputs=(mid, mid, end))
