@@ -171,10 +171,10 @@ def _math(dtype: str):
 # Accumulator rows (per lane): the engine's metrics.Accumulator, in this order.
 ACC = ("n", "sum_abs_e", "sum_e", "sum_e2", "max_e", "min_e", "e_last", "t_first_in",
        "t_last_out", "u_prev", "tv_u", "sign_changes", "peak_u", "energy", "diverged",
-       "t_diverged", "max_abs_f", "min_g", "max_g", "max_abs_d", "max_abs_x2",
+       "max_abs_f", "min_g", "max_g", "max_abs_d", "max_abs_x2",
        "max_abs_xd1", "max_abs_xd2")  # fmt: skip
 ACC_INIT = {"max_e": -np.inf, "min_e": np.inf, "t_first_in": np.inf, "t_last_out": -np.inf,
-            "u_prev": np.nan, "t_diverged": np.inf, "min_g": np.inf, "max_g": -np.inf}  # fmt: skip
+            "u_prev": np.nan, "min_g": np.inf, "max_g": -np.inf}  # fmt: skip
 A = enum.IntEnum("A", {k: i for i, k in enumerate(ACC)})  # numba reads members as constants
 X = enum.IntEnum("X", {k: i for i, k in enumerate(PARAMS)})
 
@@ -288,7 +288,6 @@ def _accountant(dtype: str):
         xm = Q[X.x_max, j]
         ok = (th_n - th_n == zero) & (om_n - om_n == zero) & (u - u == zero)  # finite
         ok = ok & (abs(th_n) <= xm) & (abs(om_n) <= xm)
-        acc[A.t_diverged, j] = t + Ts if live & (not ok) else acc[A.t_diverged, j]
         acc[A.diverged, j] = zero if live & ok else one
 
     return account
