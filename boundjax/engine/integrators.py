@@ -17,16 +17,19 @@ third stages share t + h/2 and its fourth is the next sample's t + h, so d costs
 evaluations per step instead of four (each a range-reduced sine).
 
 A caller that wants to see what the plant sees at every stage passes ``observed``, a
-pytree of running maxima (start from -inf); ``rhs`` then returns ``(z', obs)`` and the
-step returns ``(z_next, elementwise max of observed and every stage's obs)`` (negate a
-value to track its minimum). The rollout's assumption flags use it: a bound must hold
-where the integrator evaluates the plant, not only at the samples.
+pytree of running maxima (start from -inf, or from what the caller saw at t0); ``rhs``
+then returns ``(z', obs)`` and the step returns ``(z_next, elementwise max of observed
+and every stage's obs)`` (negate a value to track its minimum; a complex leaf is a pair of
+maxima, ``engine.pairs``). The rollout's assumption flags use it: a bound must hold where
+the integrator evaluates the plant, not only at the samples.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+
+from boundjax.engine import pairs
 
 METHODS = ("euler", "rk4")
 
@@ -40,7 +43,7 @@ def _axpy(z, h, dz):
 
 
 def _maximum(seen, obs):
-    return jax.tree.map(jnp.maximum, seen, obs)
+    return jax.tree.map(pairs.maximum, seen, obs)
 
 
 def _call(rhs, z, t, w):

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from boundjax.engine import metrics as M
+from boundjax.engine import pairs
 from boundjax.engine.controllers import tracking_error
 from boundjax.engine.integrators import METHODS, integrate, stage_times
 from boundjax.engine.plants import f_and_g, state_rate
@@ -182,7 +183,9 @@ def _rhs_held(scn, u, observe: bool):
         d = d if given else scn.disturbance(t)
         f, g = f_and_g(scn.plant, jnp.stack(xs), t)
         rate = _rate(scn.plant, xs, f, g, u + d)
-        return (rate, M.extremes(xs, f, g, None if given else d)) if observe else rate
+        if not observe:
+            return rate
+        return rate, _packed(M.extremes(xs, f, g, None)) if given else M.extremes(xs, f, g, d)
 
     return rhs
 
@@ -202,6 +205,18 @@ def _rhs_continuous(scn, observe: bool):
         return (rates, M.extremes(xs, f, g, d)) if observe else rates
 
     return rhs
+
+
+def _packed(seen):
+    """(|f|, -g, g, |x2|) as two pairs (``engine.pairs``): two arrays for the RK4 stage
+    loop to carry where four would each cost it a pass over memory per stage."""
+    f_abs, g_neg, g_pos, x2_abs = seen
+    return pairs.pack(f_abs, x2_abs), pairs.pack(g_neg, g_pos)
+
+
+def _unpacked(packed, d_abs):
+    (f_abs, x2_abs), (g_neg, g_pos) = (pairs.unpack(z) for z in packed)
+    return f_abs, g_neg, g_pos, d_abs, x2_abs
 
 
 def _finite(tree):
@@ -254,14 +269,14 @@ def _advance(sim, scn, xs, c, t, ahead):
     if d_later:  # d at t + h/2 (RK4) and t + h, evaluated ahead, once each
         d_at = dict(zip(_stage_offsets(sim), d_later, strict=True))
         inputs = (d_at[0.5], d_at[0.5], d_at[1.0]) if sim.integrator == "rk4" else None
-        observed = (*seen[:3], seen[4]) if observe else None  # |d| from d_later, here
+        observed = _packed((*seen[:3], seen[4])) if observe else None  # |d|: d_later
     out = integrate(rhs, xs, t, h, *_steps(sim), k1=k1, observed=observed, inputs=inputs)
     if not observe:
         return u, out, c_next, seen
     xs_next, stages = out
     if d_later:  # |d| over the sample and its later stage times
         d_abs = functools.reduce(jnp.maximum, [jnp.abs(v) for v in d_later], seen[3])
-        stages = (*stages[:3], d_abs, stages[3])
+        stages = _unpacked(stages, d_abs)
     return u, xs_next, c_next, stages
 
 

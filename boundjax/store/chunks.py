@@ -29,7 +29,12 @@ def write_frame(df: pd.DataFrame, path: Path, meta: dict | None = None, columns=
     if columns:
         extra[COLUMN_META_KEY] = json.dumps(columns).encode()
     table = table.replace_schema_metadata(extra)
-    atomic_write(path, lambda p: pq.write_table(table, p, write_page_checksum=True))
+    # Dictionary encoding only where values repeat (names): on float columns pyarrow tries
+    # it, gives up and re-encodes, 4x the write time of an 8192-row chunk, larger files.
+    names = [f.name for f in table.schema if not pa.types.is_floating(f.type)]
+    atomic_write(
+        path, lambda p: pq.write_table(table, p, write_page_checksum=True, use_dictionary=names)
+    )
 
 
 def read_frame(path: Path, columns: list | None = None) -> pd.DataFrame:

@@ -1,0 +1,46 @@
+"""Two real arrays carried as one complex array, for XLA:CPU.
+
+XLA:CPU has no multi-output fusion: every array a loop body produces is written by its
+own fused loop, one pass over memory each, re-reading whatever inputs it shares with its
+siblings. Two quantities that are always updated together (a running maximum of |f| and
+of |x2|, two sums) cost one pass when they are the real and imaginary parts of a complex
+array. The arithmetic on each part is the real one, bit for bit: ``+`` and ``where`` act
+on both parts alike, ``maximum``/``minimum`` here take each part's own extreme (complex
+numbers have no order). Reference workload, float64, assumption extremes at the RK4
+stages: 1.2-1.4x the trajectory-steps per second of four real running maxima.
+
+Example:
+    >>> import jax.numpy as jnp
+    >>> z = maximum(pack(jnp.array(1.0), jnp.array(5.0)), pack(jnp.array(3.0), jnp.array(2.0)))
+    >>> [float(v) for v in unpack(z)]
+    [3.0, 5.0]
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def pack(a, b):
+    """The pair (a, b) as ``a + i b`` (same precision: float32 -> complex64)."""
+    return jax.lax.complex(a, b)
+
+
+def unpack(z):
+    """``(real, imaginary)`` of a pair."""
+    return jnp.real(z), jnp.imag(z)
+
+
+def maximum(x, y):
+    """Elementwise maximum; of a pair, each part's own (NaN propagates, as jnp.maximum)."""
+    if not jnp.iscomplexobj(x):
+        return jnp.maximum(x, y)
+    return pack(jnp.maximum(x.real, y.real), jnp.maximum(x.imag, y.imag))
+
+
+def minimum(x, y):
+    """Elementwise minimum; of a pair, each part's own."""
+    if not jnp.iscomplexobj(x):
+        return jnp.minimum(x, y)
+    return pack(jnp.minimum(x.real, y.real), jnp.minimum(x.imag, y.imag))
