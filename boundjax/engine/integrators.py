@@ -93,12 +93,6 @@ def rk4_step(rhs, z, t, h, k1=None, observed=None, inputs=None):
     return z1 if observed is None else (z1, seen)
 
 
-def stage_times(method: str) -> tuple:
-    """The distinct stage offsets a_i (times t + a_i h) after the first: what a caller
-    passing ``inputs`` evaluates; ``inputs`` lists one value per stage in order."""
-    return {"euler": (), "rk4": (0.5, 1.0)}[method]
-
-
 def integrate(rhs, z, t0, h, n: int, method: str, k1=None, observed=None, inputs=None):
     """``n`` steps of size ``h`` from ``t0`` (``n`` and ``method`` are structure).
 

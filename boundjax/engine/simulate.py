@@ -31,7 +31,7 @@ import numpy as np
 from boundjax.engine import metrics as M
 from boundjax.engine import pairs
 from boundjax.engine.controllers import tracking_error
-from boundjax.engine.integrators import METHODS, integrate, stage_times
+from boundjax.engine.integrators import METHODS, integrate
 from boundjax.engine.plants import f_and_g, state_rate
 from boundjax.engine.pytree import pytree_dataclass
 from boundjax.engine.ranges import ANY, NON_NEGATIVE, POSITIVE, Range, check_tree
@@ -226,33 +226,56 @@ def _finite(tree):
     )
 
 
-def _stage_offsets(sim: Sim) -> tuple:
-    """The stage offsets a (times t + a h) at which the sampled rollout evaluates d ahead
-    (``integrate``'s ``inputs``): RK4's t + h/2 and t + h, Euler's t + h; none where the
-    integrator evaluates d itself (continuous mode, several substeps)."""
-    return stage_times(sim.integrator) if sim.mode == "sampled" and sim.substeps == 1 else ()
+def _staged(sim: Sim) -> bool:
+    """Whether the sampled rollout evaluates d at RK4's later stage times ahead (t + h/2,
+    t + h: ``integrate``'s ``inputs``); otherwise the integrator's stages evaluate d
+    themselves (Euler needs none, continuous mode and several substeps do their own)."""
+    return sim.mode == "sampled" and sim.substeps == 1 and sim.integrator == "rk4"
 
 
-def _ahead(sim, scn, xs, t, d_stages):
-    """What sample t needs before its control: the reference (x_d, x_d', x_d''), the
-    sensor noise, d(t), the plant's (f, g) at (x, t) and d at the sample's later stage
-    times. Evaluated at the end of the previous sample and carried: a loop-carried value
-    is computed once, where consumers in the same body would each re-compute its sin/cos
-    (XLA:CPU's fusion duplicates cheap-op polynomials). (f, g, d) serve both the metrics
-    and RK4's first stage; d(t) is the previous sample's last stage value (t - h + h)."""
+@pytree_dataclass
+class Ahead:
+    """What sample t needs before its control, evaluated at the end of the previous sample
+    and carried: a loop-carried value is computed once, where consumers in the same body
+    would each re-compute its sin/cos (XLA:CPU's fusion duplicates cheap-op polynomials).
+    Values from one sin/cos or one kind of signal travel as pairs (``engine.pairs``): one
+    fused loop, one sin/cos, one pass over memory per pair. (f, g, d) serve both the
+    metrics and RK4's first stage."""
+
+    ref: Any  # (x_d, x_d')
+    ref2: Any  # (x_d'', sensor noise)
+    fg: Any  # (f, g) at (x, t)
+    d: Any  # (d(t), d(t + h/2)) when staged, else d(t)
+    d_end: Any = None  # d(t + h) when staged: the next sample's d(t)
+
+    def values(self) -> tuple:
+        """``(ref, noise, d, f, g, d_half, d_end)``; d_half and d_end None unless staged."""
+        xd, xd1 = pairs.unpack(self.ref)
+        xd2, noise = pairs.unpack(self.ref2)
+        f, g = pairs.unpack(self.fg)
+        d, d_half = pairs.unpack(self.d) if self.d_end is not None else (self.d, None)
+        return (xd, xd1, xd2), noise, d, f, g, d_half, self.d_end
+
+
+def _ahead(sim, scn, xs, t, prev: Ahead | None) -> Ahead:
+    """The ``Ahead`` of sample t (state xs); d(t) is the previous sample's d(t - h + h)."""
     f, g = f_and_g(scn.plant, jnp.stack(xs), t)
-    d = d_stages[-1] if d_stages else scn.disturbance(t)
+    xd, xd1, xd2 = derivatives(scn.reference, t)
+    ahead = Ahead(pairs.pack(xd, xd1), pairs.pack(xd2, scn.noise(t)), pairs.pack(f, g), None)
+    d = scn.disturbance(t) if prev is None or prev.d_end is None else prev.d_end
+    if not _staged(sim):
+        return dataclasses.replace(ahead, d=d)
     h = scn.Ts / sim.substeps
-    later = tuple(scn.disturbance(t + a * h) for a in _stage_offsets(sim))
-    return derivatives(scn.reference, t), scn.noise(t), d, f, g, later
+    half = scn.disturbance(t + 0.5 * h)
+    return dataclasses.replace(ahead, d=pairs.pack(d, half), d_end=scn.disturbance(t + h))
 
 
-def _advance(sim, scn, xs, c, t, ahead):
+def _advance(sim, scn, xs, c, t, ahead: Ahead):
     """One sample's control and integration: ``(u, xs_next, c_next, seen)``; ``seen``: the
     maxima of ``metrics.extremes`` over the sample and, with ``flags = "stages"``, every
     later stage of the integrator in its interval."""
     ctrl, h = scn.controller, scn.Ts / sim.substeps
-    ref, noise, d, f, g, d_later = ahead
+    ref, noise, d, f, g, d_half, d_end = ahead.values()
     y = jnp.stack([xs[0] + noise, *xs[1:]])  # not x.at[0].add: XLA keeps that a scatter
     observe = sim.flags == "stages"
     seen = M.extremes(xs, f, g, d)  # the sample's own; the stages' maxima start from it
@@ -266,16 +289,15 @@ def _advance(sim, scn, xs, c, t, ahead):
     k1 = _rate(scn.plant, xs, f, g, u + d)  # the first stage, from the shared f, g, d
     rhs = _rhs_held(scn, u, observe)
     inputs, observed = None, seen if observe else None
-    if d_later:  # d at t + h/2 (RK4) and t + h, evaluated ahead, once each
-        d_at = dict(zip(_stage_offsets(sim), d_later, strict=True))
-        inputs = (d_at[0.5], d_at[0.5], d_at[1.0]) if sim.integrator == "rk4" else None
-        observed = _packed((*seen[:3], seen[4])) if observe else None  # |d|: d_later
+    if d_end is not None:  # RK4's stages read d at t + h/2 (twice) and t + h
+        inputs = (d_half, d_half, d_end)
+        observed = _packed((*seen[:3], seen[4])) if observe else None  # |d|: below
     out = integrate(rhs, xs, t, h, *_steps(sim), k1=k1, observed=observed, inputs=inputs)
     if not observe:
         return u, out, c_next, seen
     xs_next, stages = out
-    if d_later:  # |d| over the sample and its later stage times
-        d_abs = functools.reduce(jnp.maximum, [jnp.abs(v) for v in d_later], seen[3])
+    if d_end is not None:  # |d| over the sample and its later stage times
+        d_abs = jnp.maximum(jnp.maximum(seen[3], jnp.abs(d_half)), jnp.abs(d_end))
         stages = _unpacked(stages, d_abs)
     return u, xs_next, c_next, stages
 
@@ -290,7 +312,7 @@ def _sample(sim: Sim, scn: Scenario):
 
     def sample(carry, k):
         xs, c, acc, ahead = carry
-        ref, *_, d_later = ahead
+        ref = ahead.values()[0]
         x, t = jnp.stack(xs), k * Ts
         u, xs_next, c_next, seen = _advance(sim, scn, xs, c, t, ahead)
         e, _ = tracking_error(x, ref)
@@ -317,7 +339,7 @@ def _sample(sim: Sim, scn: Scenario):
         )
         s = ctrl.surface(x, ref)
         record = Trace(t=t, x=x, xd=ref[0], e=e, s=s, u=u, V=0.5 * s * s)
-        return (xs_next, c_next, acc, _ahead(sim, scn, xs_next, (k + 1) * Ts, d_later)), record
+        return (xs_next, c_next, acc, _ahead(sim, scn, xs_next, (k + 1) * Ts, ahead)), record
 
     return jax.checkpoint(sample) if sim.checkpoint else sample
 
@@ -337,7 +359,7 @@ def rollout(sim: Sim, scn: Scenario):
     scn = jax.tree.map(lambda a: jnp.asarray(a, dtype), scn)
     sample = _sample(sim, scn)
     xs0 = _split(scn.x0)
-    ahead0 = _ahead(sim, scn, xs0, jnp.zeros((), dtype), ())
+    ahead0 = _ahead(sim, scn, xs0, jnp.zeros((), dtype), None)
     carry0 = (xs0, scn.controller.init(scn.x0), M.init(dtype), ahead0)
     ks = jnp.arange(sim.n_steps, dtype=dtype)
     if sim.trace_every == 0:
