@@ -38,7 +38,10 @@ from boundjax.engine.simulate import Sim, check_dtype, rollout
 
 AXIS = "batch"
 SIMD_ROWS = 16  # rows per sub-chunk are a multiple of this (AVX-512: 16 float32 lanes)
-SUB_ROWS = 8192  # target rows per device per sub-chunk (benchmarks/throughput.py)
+# Target bytes of one carried [rows] array of a sub-chunk: 8192 float32 or 4096 float64
+# rows keep the scan body's ~50 arrays in L2 (reference workload, 65 536 rows: float64
+# 67 M trajectory-steps/s at 4096 rows, 60 at 8192; float32 alike at 4096 and 8192).
+SUB_BYTES = 32 * 1024
 # XLA:CPU options for the scan: 512-bit vectors (it targets 256-bit ones by default, even
 # on AVX-512 hosts) and region analysis in copy insertion (without it the while body copies
 # about 40 carried [N] arrays per sample). Reference workload, float32, 16 384 rows on one
@@ -80,7 +83,12 @@ def round_up(n: int, quantum: int) -> int:
     return -(-n // quantum) * quantum
 
 
-def sub_chunks(n_local: int, target: int = SUB_ROWS) -> tuple[int, int]:
+def sub_rows_for(dtype: str) -> int:
+    """The target rows per sub-chunk for a dtype (``SUB_BYTES`` per carried array)."""
+    return SUB_BYTES // np.dtype(dtype).itemsize
+
+
+def sub_chunks(n_local: int, target: int) -> tuple[int, int]:
     """``(count, rows)``: split a device's ``n_local`` rows into ``count`` equal sub-chunks
     of at most about ``target`` rows, each a multiple of ``SIMD_ROWS`` once n_local exceeds
     it (so ``count * rows`` >= n_local, padding less than ``count * SIMD_ROWS`` rows)."""
@@ -140,7 +148,8 @@ class BatchRunner:
         example: a batched scenario of the chunk's structure (leaves ``[N, ...]``); N is
             rounded up so that every device gets the same whole number of sub-chunks.
         fn: the one-trajectory ``fn(sim, scn)`` that is vmapped (benchmarks pass variants).
-        sub_rows: target rows per sub-chunk on a device (see ``sub_chunks``).
+        sub_rows: target rows per sub-chunk on a device (see ``sub_chunks``; default
+            ``sub_rows_for(sim.dtype)``).
         options: XLA compiler options (default: ``CPU_OPTIONS`` on a CPU backend).
         shared: a pytree of bools with ``example``'s structure (see ``constant_leaves``):
             True for a leaf that is the same in every row of every batch run; it is
@@ -156,7 +165,7 @@ class BatchRunner:
         sim: Sim,
         example: Any,
         fn=rollout,
-        sub_rows: int = SUB_ROWS,
+        sub_rows: int | None = None,
         options: dict | None = None,
         shared: Any = None,
     ):
@@ -174,7 +183,8 @@ class BatchRunner:
         self._shared = [bool(f) for f in flags]
         axes = self._treedef.unflatten([None if f else 0 for f in self._shared])
         n_dev = len(jax.devices())
-        count, rows = sub_chunks(-(-batch_size(example) // n_dev), sub_rows)
+        target = sub_rows or sub_rows_for(sim.dtype)
+        count, rows = sub_chunks(-(-batch_size(example) // n_dev), target)
         self.size = n_dev * count * rows
         self.sharding = sharding()
         self._replicated = NamedSharding(self.sharding.mesh, PartitionSpec())
