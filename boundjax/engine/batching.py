@@ -113,13 +113,12 @@ def constant_leaves(tree: Any) -> Any:
     return jax.tree.map(same_rows, tree)
 
 
-def mapped(fn, sim: Sim, count: int, rows: int, axes: Any):
+def mapped(fn, sim: Sim, count: int, rows: int, treedef, shared: list):
     """One device's batch as ``lax.map`` over ``count`` sub-chunks of ``rows`` rows of
-    ``vmap(fn)``, outputs concatenated back to ``[count * rows, ...]``. ``axes``: vmap's
-    ``in_axes`` (0, or None for a shared leaf); the local function takes the flat leaves."""
-    is_none = lambda a: a is None  # noqa: E731  (None is an empty pytree otherwise)
-    batched = [ax is not None for ax in jax.tree.leaves(axes, is_leaf=is_none)]
-    treedef = jax.tree.structure(axes, is_leaf=is_none)
+    ``vmap(fn)``, outputs concatenated back to ``[count * rows, ...]``. The local function
+    takes the scenario's flat leaves (``treedef``); ``shared[i]``: leaf i is unbatched."""
+    axes = treedef.unflatten([None if f else 0 for f in shared])  # vmap's in_axes
+    batched = [not f for f in shared]
 
     def local(*leaves):
         def run(rows_part, n):  # the batched leaves of n rows, in order
@@ -181,7 +180,6 @@ class BatchRunner:
                 f"({len(paths)})"
             )
         self._shared = [bool(f) for f in flags]
-        axes = self._treedef.unflatten([None if f else 0 for f in self._shared])
         n_dev = len(jax.devices())
         target = sub_rows or sub_rows_for(sim.dtype)
         count, rows = sub_chunks(-(-batch_size(example) // n_dev), target)
@@ -190,7 +188,7 @@ class BatchRunner:
         self._replicated = NamedSharding(self.sharding.mesh, PartitionSpec())
         specs = tuple(PartitionSpec() if f else PartitionSpec(AXIS) for f in self._shared)
         body = jax.shard_map(  # rows are independent: no collectives, no vma typing
-            mapped(fn, sim, count, rows, axes),
+            mapped(fn, sim, count, rows, self._treedef, self._shared),
             mesh=self.sharding.mesh,
             in_specs=specs,
             out_specs=PartitionSpec(AXIS),

@@ -127,10 +127,10 @@ def preflight(spec: specmod.SweepSpec, out: Path):
     check_dtype(spec.sim)
     check_size(spec, out)
     table = specmod.scenario_table(spec)
+    ends = table.iloc[[0, len(table) - 1]]  # shapes do not depend on values: one trace
     for name in spec.controllers:
-        for rows in (table.iloc[:1], table.iloc[-1:]):
-            scn = specmod.batch(spec, name, rows)
-            jax.eval_shape(lambda s: rollout_batch(spec.sim, s), scn)
+        scn = specmod.batch(spec, name, ends)
+        jax.eval_shape(lambda s: rollout_batch(spec.sim, s), scn)
     return table
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from boundjax.engine import examples
+from boundjax.engine.afc import AFC
 from boundjax.engine.batching import BatchRunner, constant_leaves, same_rows
 from boundjax.engine.integrators import integrate
 from boundjax.engine.pytree import replace
@@ -42,6 +43,17 @@ def test_shared_leaves_give_the_rows_of_the_fully_batched_run():
         np.testing.assert_allclose(
             getattr(got, name), np.asarray(getattr(want, name)), rtol=1e-11, err_msg=name
         )
+
+
+def test_a_scenario_with_a_none_field_runs_shared():
+    """The AFC's w_f0 = None is an empty subtree, not a leaf: the shared mask, the runner's
+    in_axes and its flat leaves must agree on that (a sweep of the AFC once failed here)."""
+    batch, sim = _batch(n=3, n_steps=100)
+    batch = replace(batch, controller=stack([AFC()] * 3))
+    assert batch.controller.w_f0 is None
+    got, _ = BatchRunner(sim, batch, shared=constant_leaves(batch))(batch)
+    want, _ = simulate_batch(batch, sim)
+    np.testing.assert_allclose(got.mae, np.asarray(want.mae), rtol=1e-11)
 
 
 def test_a_shared_leaf_that_varies_is_refused_by_name():
