@@ -11,12 +11,10 @@ f, g, d at t_k. Eq. (27) of the paper and the standard definitions are both repo
 from __future__ import annotations
 
 import dataclasses
-import types
 from typing import Any
 
 import jax.numpy as jnp
 
-from boundjax.engine import pairs
 from boundjax.engine.pytree import pytree_dataclass
 
 INF = jnp.inf
@@ -24,49 +22,29 @@ INF = jnp.inf
 
 @pytree_dataclass
 class Accumulator:
-    """The running sums and extremes, two per array where they update together: each
-    complex field is a pair (``engine.pairs``, real and imaginary part named in its
-    comment), so the scan writes 12 arrays per sample, not 22. Minima are kept as maxima
-    of the negated value. ``values()`` gives them by name."""
-
-    n_energy: Any  # (n, sum u^2 Ts)
-    abs_e_e2: Any  # (sum |e|, sum e^2)
+    n: Any
+    sum_abs_e: Any
     sum_e: Any
-    chatter: Any  # (total variation of u, sign changes of u)
-    e_range: Any  # (max e, -min e)
-    u_f: Any  # (max |u|, max |f|)
-    g_range: Any  # (max g, -min g)
-    d_x2: Any  # (max |d|, max |x2|)
-    xd12: Any  # (max |x_d'|, max |x_d''|)
-    band_times: Any  # (t_last_out: last sample with |e| > band, -t_first_in: first inside)
-    last: Any  # (e at the last live sample, u_prev: u at the last counted one)
+    sum_e2: Any
+    max_e: Any
+    min_e: Any
+    e_last: Any
+    t_first_in: Any  # first sample with |e| <= band
+    t_last_out: Any  # last sample with |e| > band
+    u_prev: Any
+    tv_u: Any
+    sign_changes: Any
+    peak_u: Any
+    energy: Any
     diverged: Any  # the time of divergence is n Ts: n stops at the sample that diverged
-
-    def values(self) -> dict:
-        """Every accumulated quantity by name, unpaired."""
-        out = {"sum_e": self.sum_e, "diverged": self.diverged}
-        for field, (a, b) in PAIRS.items():
-            re, im = pairs.unpack(getattr(self, field))
-            out[a], out[b] = re, im
-        for name in NEGATED:
-            out[name[4:] if name.startswith("neg_") else name] = -out.pop(name)
-        return out
-
-
-# The pairs' parts by name; a "neg_" part holds the negated quantity (its max is a min).
-PAIRS = {
-    "n_energy": ("n", "energy"),
-    "abs_e_e2": ("sum_abs_e", "sum_e2"),
-    "chatter": ("tv_u", "sign_changes"),
-    "e_range": ("max_e", "neg_min_e"),
-    "u_f": ("peak_u", "max_abs_f"),
-    "g_range": ("max_g", "neg_min_g"),
-    "d_x2": ("max_abs_d", "max_abs_x2"),
-    "xd12": ("max_abs_xd1", "max_abs_xd2"),
-    "band_times": ("t_last_out", "neg_t_first_in"),
-    "last": ("e_last", "u_prev"),
-}
-NEGATED = ("neg_min_e", "neg_min_g", "neg_t_first_in")
+    max_abs_f: Any  # the plant extremes propagate NaN and inf: a non-finite one at a
+    # live sample leaves them non-finite, and the flags unknown
+    min_g: Any
+    max_g: Any
+    max_abs_d: Any
+    max_abs_x2: Any
+    max_abs_xd1: Any
+    max_abs_xd2: Any
 
 
 @pytree_dataclass
@@ -115,20 +93,29 @@ class Metrics:
 def init(dtype) -> Accumulator:
     z = jnp.zeros((), dtype)
     inf = jnp.full((), INF, dtype)
-    nan = jnp.full((), jnp.nan, dtype)
     return Accumulator(
-        n_energy=pairs.pack(z, z),
-        abs_e_e2=pairs.pack(z, z),
+        n=z,
+        sum_abs_e=z,
         sum_e=z,
-        chatter=pairs.pack(z, z),
-        e_range=pairs.pack(-inf, -inf),
-        u_f=pairs.pack(z, z),
-        g_range=pairs.pack(-inf, -inf),
-        d_x2=pairs.pack(z, z),
-        xd12=pairs.pack(z, z),
-        band_times=pairs.pack(-inf, -inf),
-        last=pairs.pack(z, nan),  # u_prev NaN: no sample counted yet
+        sum_e2=z,
+        max_e=-inf,
+        min_e=inf,
+        e_last=z,
+        t_first_in=inf,
+        t_last_out=-inf,
+        u_prev=jnp.full((), jnp.nan, dtype),
+        tv_u=z,
+        sign_changes=z,
+        peak_u=z,
+        energy=z,
         diverged=jnp.zeros((), bool),
+        max_abs_f=z,
+        min_g=inf,
+        max_g=-inf,
+        max_abs_d=z,
+        max_abs_x2=z,
+        max_abs_xd1=z,
+        max_abs_xd2=z,
     )
 
 
@@ -149,40 +136,45 @@ def update(acc: Accumulator, *, t, Ts, e, u, seen, xd1, xd2, band, transient):
     evaluated (or the sample instants only, as the rollout's ``flags`` say)."""
     f_abs, g_neg, g_pos, d_abs, x2_abs = seen
     live = ~acc.diverged
-    dtype = e.dtype
-    w = live.astype(dtype)  # a select on 1.0/0.0 would be float64 under x64
+    w = live.astype(acc.n.dtype)  # a select on 1.0/0.0 would be float64 under x64
 
-    def add(old, a, b=None):  # a select, not w * new: 0 * inf is NaN after divergence
-        new = a if b is None else pairs.pack(a, b)
-        return old + jnp.where(live, new, jnp.zeros((), new.dtype))
+    def add(old, new):  # a select, not w * new: 0 * inf is NaN after divergence
+        return old + jnp.where(live, new, 0.0)
 
-    def mx(old, a, b):
-        return jnp.where(live, pairs.maximum(old, pairs.pack(a, b)), old)
+    def mx(old, new):
+        return jnp.where(live, jnp.maximum(old, new), old)
+
+    def mn(old, new):
+        return jnp.where(live, jnp.minimum(old, new), old)
 
     # u_prev stays NaN until t >= transient, so chattering counts only after the transient.
-    e_last, u_prev = pairs.unpack(acc.last)
     counted = live & (t >= transient)
-    chatter = counted & ~jnp.isnan(u_prev)
-    du = jnp.where(chatter, jnp.abs(u - jnp.where(chatter, u_prev, u)), 0.0)
-    flips = (chatter & (u * u_prev < 0)).astype(dtype)
+    chatter = counted & ~jnp.isnan(acc.u_prev)
+    du = jnp.where(chatter, jnp.abs(u - jnp.where(chatter, acc.u_prev, u)), 0.0)
     inside = jnp.abs(e) <= band
-    ninf = jnp.full((), -INF, dtype)
     return Accumulator(
-        n_energy=acc.n_energy + pairs.pack(w, jnp.where(live, u * u * Ts, 0.0)),
-        abs_e_e2=add(acc.abs_e_e2, jnp.abs(e), e * e),
+        n=acc.n + w,
+        sum_abs_e=add(acc.sum_abs_e, jnp.abs(e)),
         sum_e=add(acc.sum_e, e),
-        chatter=acc.chatter + pairs.pack(du, flips),
-        e_range=mx(acc.e_range, e, -e),
-        u_f=mx(acc.u_f, jnp.abs(u), f_abs),
-        g_range=mx(acc.g_range, g_pos, g_neg),
-        d_x2=mx(acc.d_x2, d_abs, x2_abs),
-        xd12=mx(acc.xd12, jnp.abs(xd1), jnp.abs(xd2)),
-        band_times=pairs.maximum(  # a time is a max: t grows sample by sample
-            acc.band_times,
-            pairs.pack(jnp.where(live & ~inside, t, ninf), jnp.where(live & inside, -t, ninf)),
-        ),
-        last=pairs.pack(jnp.where(live, e, e_last), jnp.where(counted, u, u_prev)),
+        sum_e2=add(acc.sum_e2, e * e),
+        max_e=mx(acc.max_e, e),
+        min_e=mn(acc.min_e, e),
+        e_last=jnp.where(live, e, acc.e_last),
+        t_first_in=jnp.where(live & inside, jnp.minimum(acc.t_first_in, t), acc.t_first_in),
+        t_last_out=jnp.where(live & ~inside, t, acc.t_last_out),
+        u_prev=jnp.where(counted, u, acc.u_prev),
+        tv_u=acc.tv_u + du,
+        sign_changes=acc.sign_changes + (chatter & (u * acc.u_prev < 0)).astype(acc.n.dtype),
+        peak_u=mx(acc.peak_u, jnp.abs(u)),
+        energy=add(acc.energy, u * u * Ts),
         diverged=acc.diverged,
+        max_abs_f=mx(acc.max_abs_f, f_abs),
+        min_g=mn(acc.min_g, -g_neg),
+        max_g=mx(acc.max_g, g_pos),
+        max_abs_d=mx(acc.max_abs_d, d_abs),
+        max_abs_x2=mx(acc.max_abs_x2, x2_abs),
+        max_abs_xd1=mx(acc.max_abs_xd1, jnp.abs(xd1)),
+        max_abs_xd2=mx(acc.max_abs_xd2, jnp.abs(xd2)),
     )
 
 
@@ -207,7 +199,6 @@ def finalize(
     """Metrics from the accumulator; ``bounds`` are the controller's stated bounds,
     ``gain_covers`` whether its gain covers the theorem's inequality with them (1/0/NaN),
     ``loop_gain`` its sampled loop gain (NaN: none)."""
-    acc = types.SimpleNamespace(**acc.values())
     n = jnp.maximum(acc.n, 1.0)
     # Settled: inside the band from some sample to the end; never if the last sample is
     # outside it or the trajectory diverged.
