@@ -5,9 +5,11 @@ own fused loop, one pass over memory each, re-reading whatever inputs it shares 
 siblings. Two quantities that are always updated together (a running maximum of |f| and
 of |x2|, two sums) cost one pass when they are the real and imaginary parts of a complex
 array. The arithmetic on each part is the real one, bit for bit: ``+`` and ``where`` act
-on both parts alike, ``maximum``/``minimum`` here take each part's own extreme (complex
-numbers have no order). Reference workload, float64, assumption extremes at the RK4
-stages: 1.2-1.4x the trajectory-steps per second of four real running maxima.
+on both parts alike, ``maximum`` here takes each part's own (complex numbers have no
+order). Reference workload, float64, assumption extremes at the RK4 stages: 1.2-1.4x the
+trajectory-steps per second of four real running maxima. Not everywhere: the metric
+accumulator as ten pairs made sweeps 5-25 % faster but the tuning job's forward pass and
+forward-mode gradient 1.7x slower, so it stays real.
 
 Example:
     >>> import jax.numpy as jnp
@@ -38,9 +40,3 @@ def maximum(x, y):
         return jnp.maximum(x, y)
     return pack(jnp.maximum(x.real, y.real), jnp.maximum(x.imag, y.imag))
 
-
-def minimum(x, y):
-    """Elementwise minimum; of a pair, each part's own."""
-    if not jnp.iscomplexobj(x):
-        return jnp.minimum(x, y)
-    return pack(jnp.minimum(x.real, y.real), jnp.minimum(x.imag, y.imag))
