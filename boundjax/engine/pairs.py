@@ -39,4 +39,3 @@ def maximum(x, y):
     if not jnp.iscomplexobj(x):
         return jnp.maximum(x, y)
     return pack(jnp.maximum(x.real, y.real), jnp.maximum(x.imag, y.imag))
-
