@@ -108,26 +108,33 @@ def _row(theta, obj, scn, *, sim, locations, kind):
     return value, raw, div, jac
 
 
-def _rows(theta, obj, scn, *, sim, locations, kind, chunk, mesh):
-    """Every scenario (batched leaves ``[N, ...]``), sharded over ``mesh``; ``chunk``
-    bounds the scenarios vectorized at once (reverse mode's residual memory)."""
+def _rows(theta, obj, scn, *, sim, locations, kind, chunk, mesh, shared):
+    """Every scenario, sharded over ``mesh``; ``chunk`` bounds the scenarios vectorized at
+    once (reverse mode's residual memory). ``shared[i]``: the scenario's leaf i is the same
+    in every row and passed unbatched (no axis sets it), as ``engine.batching`` does."""
+    leaves, treedef = jax.tree.flatten(scn)
+    mine = [a for a, f in zip(leaves, shared, strict=True) if not f]
+    fixed = [a for a, f in zip(leaves, shared, strict=True) if f]
     row = functools.partial(_row, sim=sim, locations=locations, kind=kind)
 
-    def local(theta, obj, scn):
-        n = jax.tree.leaves(scn)[0].shape[0]
-        if chunk >= n:
-            return jax.vmap(row, (None, None, 0))(theta, obj, scn)
-        return jax.lax.map(lambda s: row(theta, obj, s), scn, batch_size=chunk)
+    def local(theta, obj, mine, fixed):
+        def one(rows):  # one scenario's batched leaves; the shared ones are constants
+            b, c = iter(rows), iter(fixed)
+            return row(theta, obj, treedef.unflatten([next(c) if f else next(b) for f in shared]))
+
+        if chunk >= mine[0].shape[0]:
+            return jax.vmap(one)(mine)
+        return jax.lax.map(one, mine, batch_size=chunk)
 
     # check_vma=False: the engine's scan starts from constants (unvarying across devices)
     # that become per-device values; the rows are independent, so nothing is lost.
     batch, replicated = PartitionSpec(batching.AXIS), PartitionSpec()
-    specs = (replicated, replicated, batch)
+    specs = (replicated, replicated, [batch] * len(mine), [replicated] * len(fixed))
     sharded = jax.shard_map(local, mesh=mesh, in_specs=specs, out_specs=batch, check_vma=False)
-    return sharded(theta, obj, scn)
+    return sharded(theta, obj, mine, fixed)
 
 
-_STATIC = ("sim", "locations", "kind", "chunk", "mesh")
+_STATIC = ("sim", "locations", "kind", "chunk", "mesh", "shared")
 
 
 @functools.partial(jax.jit, static_argnames=("optimizer",))
@@ -138,13 +145,12 @@ def _update(grad, opt_state, theta, *, optimizer):
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _evaluate(thetas, obj, scn, real, *, sim, locations, kind, chunk, mesh):
+def _evaluate(thetas, obj, scn, real, *, sim, locations, kind, chunk, mesh, shared):
     """``Stats`` at every row of ``thetas: [G, P]`` (sequential over G, batched over N)."""
+    static = {"sim": sim, "locations": locations, "kind": kind, "chunk": chunk}
 
     def one(theta):
-        rows = _rows(
-            theta, obj, scn, sim=sim, locations=locations, kind=kind, chunk=chunk, mesh=mesh
-        )
+        rows = _rows(theta, obj, scn, **static, mesh=mesh, shared=shared)
         return objmod.summarize(obj, *rows, real)
 
     return jax.lax.map(one, thetas)
@@ -164,7 +170,8 @@ def choose_mode(mode: str, n_params: int) -> str:
 @dataclasses.dataclass(frozen=True)
 class Problem:
     """The fixed batch: scenarios ``scn`` (leaves ``[N_pad, ...]``, sharded over the
-    devices), ``real [N_pad]`` (False on padding rows), the start ``theta0 [P]`` (log
+    devices, except those that ``shared`` marks: the same in every row, unbatched and
+    replicated), ``real [N_pad]`` (False on padding rows), the start ``theta0 [P]`` (log
     params) of ``names`` at ``locations``; ``joint`` (param, path) for every parameter the
     controller uses; ``nominal`` the spec's scenario at its fixed values (one row)."""
 
@@ -178,6 +185,7 @@ class Problem:
     theta0: Any
     n_rows: int
     nominal: Any
+    shared: tuple  # per leaf of scn: True where unbatched
 
     @property
     def mesh(self):
@@ -193,13 +201,32 @@ class Problem:
             per_row = self.sim.n_steps * REVERSE_BYTES_PER_STEP
             per_row *= 2 if self.sim.dtype == "float64" else 1
             chunk = max(1, min(n_local, REVERSE_MEMORY_BYTES // per_row))
-        return {"sim": self.sim, "locations": self.locations, "kind": kind, "chunk": chunk}
+        static = {"sim": self.sim, "locations": self.locations, "kind": kind, "chunk": chunk}
+        return {**static, "shared": self.shared}
 
     def args(self):
-        """(objective, scenarios, real), the scenarios sharded over the devices (a no-op
-        when they already are; a Problem edited with ``dataclasses.replace`` may hold others,
-        and another placement would compile anew)."""
-        return self.objective, *jax.device_put((self.scn, self.real), batching.sharding())
+        """(objective, scenarios, real), the scenarios on the devices, batched leaves
+        sharded, shared ones replicated (a no-op when they already are; a Problem edited
+        with ``dataclasses.replace`` may hold others, and another placement would compile
+        anew)."""
+        leaves, treedef = jax.tree.flatten(self.scn)
+        replicated = NamedSharding(self.mesh, PartitionSpec())
+        places = [replicated if f else batching.sharding() for f in self.shared]
+        scn = treedef.unflatten([jax.device_put(a, p) for a, p in zip(leaves, places, strict=True)])
+        return self.objective, scn, jax.device_put(self.real, batching.sharding())
+
+    def unshared(self) -> Problem:
+        """This problem with every leaf batched (``[N_pad, ...]``): a row of any field can
+        then be edited (at the cost of the shared leaves' speed)."""
+        n = self.real.shape[0]
+        leaves, treedef = jax.tree.flatten(self.scn)
+        full = [
+            jnp.broadcast_to(a, (n, *jnp.shape(a))) if f else a
+            for a, f in zip(leaves, self.shared, strict=True)
+        ]
+        prob = dataclasses.replace(self, scn=treedef.unflatten(full), shared=(False,) * len(full))
+        _, scn, real = prob.args()
+        return dataclasses.replace(prob, scn=scn, real=real)
 
     def put(self, theta):
         """``theta`` (or ``[G, P]`` thetas) replicated over the devices: the placement of
@@ -232,14 +259,20 @@ def problem(spec: specmod.SweepSpec, cfg: TuneConfig, params: tuple | None = Non
     scn = specmod.batch(spec, cfg.controller, table)
     n = len(table)
     n_pad = batching.round_up(n, len(jax.devices()))
-    scn = jax.device_put(batching.pad(scn, n_pad), batching.sharding())
-    real = jax.device_put(np.arange(n_pad) < n, batching.sharding())
+    shared = tuple(jax.tree.leaves(specmod.shared_leaves(spec, cfg.controller)))
+    leaves, treedef = jax.tree.flatten(batching.pad(scn, n_pad))
+    scn = treedef.unflatten([a[0] if f else a for a, f in zip(leaves, shared, strict=True)])
+    real = np.arange(n_pad) < n
     dtype = jnp.dtype(spec.sim.dtype)
     theta0 = jnp.log(jnp.array([cfg.start[p] for p in names], dtype))
     obj = jax.tree.map(lambda x: jnp.asarray(x, dtype), cfg.objective)
     locations = tuple(cfg.location(p) for p in names)
     nominal = spec.nominal(cfg.controller)
-    return Problem(spec.sim, names, locations, cfg.locations, obj, scn, real, theta0, n, nominal)
+    prob = Problem(
+        spec.sim, names, locations, cfg.locations, obj, scn, real, theta0, n, nominal, shared
+    )
+    _, scn, real = prob.args()  # placed once: the iterations then move nothing
+    return dataclasses.replace(prob, scn=scn, real=real)
 
 
 def fixing(prob: Problem, names: tuple, values: dict) -> Problem:

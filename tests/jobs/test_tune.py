@@ -116,6 +116,7 @@ def test_forward_and_reverse_mode_agree(prob):
 
 def test_non_finite_scenario_gradients_are_masked(prob):
     # e = 0 throughout: RMSE = 0 is finite, d sqrt(x)/dx at 0 is not
+    prob = prob.unshared()  # the reference is the same in every row: batch it to edit row 1
     zero = lambda a: jnp.asarray(a).at[1].set(0.0)  # noqa: E731
     ref, dist = prob.scn.reference, prob.scn.disturbance
     scn = dataclasses.replace(
@@ -283,8 +284,8 @@ def _falling(x_max: float):
 
 def test_diverged_rows_get_a_penalty_that_does_not_depend_on_x_max():
     (s20, p20), (s50, p50) = _falling(20.0), _falling(50.0)
-    m20 = jax.device_get(rollout_batch(s20.sim, p20.scn)[0])
-    m50 = jax.device_get(rollout_batch(s50.sim, p50.scn)[0])
+    m20 = jax.device_get(rollout_batch(s20.sim, p20.unshared().scn)[0])
+    m50 = jax.device_get(rollout_batch(s50.sim, p50.unshared().scn)[0])
     div = np.asarray(m20.diverged)[: p20.n_rows]
     assert 0 < div.sum() < len(div)
     np.testing.assert_array_equal(div, np.asarray(m50.diverged)[: p50.n_rows])
