@@ -5,7 +5,6 @@ raises."""
 import os
 import shutil
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -16,6 +15,7 @@ import pytest
 
 pytest.importorskip("distributed")
 
+from _processes import kill_after_chunks  # noqa: E402
 from test_sweep import SPEC  # noqa: E402
 
 from boundjax import cli  # noqa: E402
@@ -107,27 +107,6 @@ def test_a_worker_killed_mid_sweep_loses_and_duplicates_nothing(tmp_path, client
     pd.testing.assert_frame_equal(sweep.frame(out), whole)
 
 
-def _kill_after_3_chunks(cmd, out):
-    """Start ``cmd``, SIGKILL it once 3 chunks are in ``out``; the processes it had."""
-    import psutil
-
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    children = []
-    try:
-        deadline = time.time() + 120
-        while time.time() < deadline and proc.poll() is None:
-            children = children or psutil.Process(proc.pid).children(recursive=True)
-            if (out / "manifest.json").exists() and len(results.read_manifest(out).chunks) >= 3:
-                break
-            time.sleep(0.005)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        proc.kill()
-    return children
-
-
 def _resumes_with_or_without_the_cluster(tmp_path, out, client, long_spec):
     s, _, whole = long_spec
     m, keys = _records(out)
@@ -150,7 +129,7 @@ def test_the_killed_driver_resumes_with_or_without_the_cluster(tmp_path, client,
     out = tmp_path / "killed_driver"
     cmd = [sys.executable, "-m", "boundjax.cli", "sweep", str(long_spec[1]), "--out", str(out)]
     cmd += ["--chunk-size", "8", "--cluster", "local:1", "--no-figures"]
-    children = _kill_after_3_chunks(cmd, out)
+    children = kill_after_chunks(cmd, out, children=True)
     gone, alive = psutil.wait_procs(children, timeout=30)
     for p in alive:  # never leave a worker behind
         p.kill()
@@ -164,7 +143,7 @@ def test_a_driver_killed_on_an_existing_cluster_resumes(tmp_path, client, long_s
     out = tmp_path / "killed_driver"
     cmd = [sys.executable, "-m", "boundjax.cli", "sweep", str(long_spec[1]), "--out", str(out)]
     cmd += ["--chunk-size", "8", "--scheduler", client.scheduler.address, "--no-figures"]
-    _kill_after_3_chunks(cmd, out)
+    kill_after_chunks(cmd, out)
     _resumes_with_or_without_the_cluster(tmp_path, out, client, long_spec)
 
 

@@ -2,16 +2,15 @@
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import jax
 import numpy as np
 import pandas as pd
 import pytest
+from _processes import kill_after_chunks
 
 from boundjax import cli
 from boundjax.config import sweep as spec
@@ -169,7 +168,6 @@ def test_resume_after_kill_matches_an_uninterrupted_run(tmp_path):
     text = SPEC.replace("samples = 6", "samples = 200").replace("n_steps = 120", "n_steps = 800")
     path = _spec_file(tmp_path, text)
     out = tmp_path / "killed"
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
     cmd = [
         sys.executable,
         "-m",
@@ -184,18 +182,7 @@ def test_resume_after_kill_matches_an_uninterrupted_run(tmp_path):
         "1",
         "--no-figures",
     ]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.time() + 120
-        while time.time() < deadline:
-            m = results.read_manifest(out) if (out / "manifest.json").exists() else None
-            if m and len(m.chunks) >= 3:
-                break
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        proc.kill()
+    kill_after_chunks(cmd, out)
     m = json.loads((out / "manifest.json").read_text())
     assert not m["complete"] and 3 <= len(m["chunks"]) < 50, len(m["chunks"])
     s = spec.load(path)
