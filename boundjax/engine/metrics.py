@@ -11,6 +11,7 @@ f, g, d at t_k. Eq. (27) of the paper and the standard definitions are both repo
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import jax.numpy as jnp
@@ -206,8 +207,10 @@ def finalize(
     never = ~(jnp.abs(acc.e_last) <= band) | acc.diverged
     settled = jnp.where(never, jnp.inf, settled)
     b = {k: jnp.asarray(v) for k, v in bounds.items()}
-    plant_extremes = acc.max_abs_f + acc.min_g + acc.max_g + acc.max_abs_d + acc.max_abs_x2
-    unknown = ~jnp.isfinite(plant_extremes)  # a live sample saw a non-finite f, g, d or x2
+    plant = (acc.max_abs_f, acc.min_g, acc.max_g, acc.max_abs_d, acc.max_abs_x2)
+    # a live sample saw a non-finite f, g, d or x2 (each checked apart: a sum of large
+    # finite extremes can overflow)
+    unknown = ~functools.reduce(jnp.logical_and, [jnp.isfinite(a) for a in plant])
     L = jnp.asarray(loop_gain, acc.n.dtype)
     return Metrics(
         n_samples=acc.n,
