@@ -16,6 +16,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
+from boundjax.engine import pairs
 from boundjax.engine.pytree import pytree_dataclass
 
 INF = jnp.inf
@@ -38,12 +39,12 @@ class Accumulator:
     peak_u: Any
     energy: Any
     diverged: Any  # the time of divergence is n Ts: n stops at the sample that diverged
-    max_abs_f: Any  # the plant extremes propagate NaN and inf: a non-finite one at a
-    # live sample leaves them non-finite, and the flags unknown
-    min_g: Any
-    max_g: Any
+    # What the plant saw (``seen``): running maxima as pairs (``engine.pairs``), which the
+    # rollout's RK4 stages update in their own loop. They propagate NaN and inf: a
+    # non-finite value at a live sample leaves them non-finite, and the flags unknown.
+    f_x2: Any  # (max |f|, max |x2|)
+    g: Any  # (max -g, max g)
     max_abs_d: Any
-    max_abs_x2: Any
     max_abs_xd1: Any
     max_abs_xd2: Any
 
@@ -110,32 +111,38 @@ def init(dtype) -> Accumulator:
         peak_u=z,
         energy=z,
         diverged=jnp.zeros((), bool),
-        max_abs_f=z,
-        min_g=inf,
-        max_g=-inf,
+        f_x2=pairs.pack(z, z),
+        g=pairs.pack(-inf, -inf),
         max_abs_d=z,
-        max_abs_x2=z,
         max_abs_xd1=z,
         max_abs_xd2=z,
     )
 
 
-def extremes(xs, f, g, d):
+def seen(xs, f, g, diverged):
     """What the assumption flags need from one evaluation of the plant (state components
-    ``xs``, f, g, d), as quantities whose maxima are taken: (|f|, -g, g, |d|, |x2|)
-    (``-g`` so that its maximum is min g); d None: |d| left out (the caller has it)."""
+    ``xs``, f and g) as the pairs of ``Accumulator`` whose maxima are taken: (|f|, |x2|)
+    and (-g, g) (``-g`` so that its maximum is -min g). -inf where ``diverged`` (before
+    this sample), so that a diverged trajectory's frozen evaluations change no maximum."""
     x2 = xs[1] if len(xs) > 1 else jnp.zeros_like(f)
-    seen = (jnp.abs(f), -g, g, jnp.abs(x2))
-    return seen if d is None else (*seen[:3], jnp.abs(d), seen[3])
+    f_x2, g_g = pairs.pack(jnp.abs(f), jnp.abs(x2)), pairs.pack(-g, g)
+    low = jnp.full_like(g, -INF)
+    none = pairs.pack(low, low)
+    return jnp.where(diverged, none, f_x2), jnp.where(diverged, none, g_g)
 
 
-def update(acc: Accumulator, *, t, Ts, e, u, seen, xd1, xd2, band, transient):
+def seen_so_far(acc: Accumulator, seen_now) -> tuple:
+    """The running maxima ``(f_x2, g)`` of ``acc`` and the pairs of ``seen``."""
+    return pairs.maximum(acc.f_x2, seen_now[0]), pairs.maximum(acc.g, seen_now[1])
+
+
+def update(acc: Accumulator, *, t, Ts, e, u, seen, d_abs, xd1, xd2, band, transient):
     """Add the sample at t_k. Samples after divergence are not counted.
 
-    ``seen``: the maxima of ``extremes`` over the sample and the integrator's stages of
-    its interval, so the assumption extremes cover every point where the plant was
-    evaluated (or the sample instants only, as the rollout's ``flags`` say)."""
-    f_abs, g_neg, g_pos, d_abs, x2_abs = seen
+    ``seen``: the running maxima ``(f_x2, g)`` up to and with this sample's interval
+    (``seen_so_far`` of ``acc`` and of every point where the integrator evaluated the plant
+    in it, or of the sample instant only, as the rollout's ``flags`` say); ``d_abs``: max
+    |d| over the same points."""
     live = ~acc.diverged
     w = live.astype(acc.n.dtype)  # a select on 1.0/0.0 would be float64 under x64
 
@@ -169,11 +176,9 @@ def update(acc: Accumulator, *, t, Ts, e, u, seen, xd1, xd2, band, transient):
         peak_u=mx(acc.peak_u, jnp.abs(u)),
         energy=add(acc.energy, u * u * Ts),
         diverged=acc.diverged,
-        max_abs_f=mx(acc.max_abs_f, f_abs),
-        min_g=mn(acc.min_g, -g_neg),
-        max_g=mx(acc.max_g, g_pos),
+        f_x2=seen[0],
+        g=seen[1],
         max_abs_d=mx(acc.max_abs_d, d_abs),
-        max_abs_x2=mx(acc.max_abs_x2, x2_abs),
         max_abs_xd1=mx(acc.max_abs_xd1, jnp.abs(xd1)),
         max_abs_xd2=mx(acc.max_abs_xd2, jnp.abs(xd2)),
     )
@@ -207,7 +212,9 @@ def finalize(
     never = ~(jnp.abs(acc.e_last) <= band) | acc.diverged
     settled = jnp.where(never, jnp.inf, settled)
     b = {k: jnp.asarray(v) for k, v in bounds.items()}
-    plant = (acc.max_abs_f, acc.min_g, acc.max_g, acc.max_abs_d, acc.max_abs_x2)
+    (max_abs_f, max_abs_x2), (g_neg, max_g) = pairs.unpack(acc.f_x2), pairs.unpack(acc.g)
+    min_g = -g_neg
+    plant = (max_abs_f, min_g, max_g, acc.max_abs_d, max_abs_x2)
     # a live sample saw a non-finite f, g, d or x2 (each checked apart: a sum of large
     # finite extremes can overflow)
     unknown = ~functools.reduce(jnp.logical_and, [jnp.isfinite(a) for a in plant])
@@ -230,16 +237,16 @@ def finalize(
         energy=acc.energy,
         diverged=acc.diverged,
         diverge_time=jnp.where(acc.diverged, acc.n * Ts, jnp.inf),
-        max_abs_f=acc.max_abs_f,
-        min_g=acc.min_g,
-        max_g=acc.max_g,
+        max_abs_f=max_abs_f,
+        min_g=min_g,
+        max_g=max_g,
         max_abs_d=acc.max_abs_d,
-        max_abs_x2=acc.max_abs_x2,
-        holds_fbar=_holds(acc.max_abs_f <= b["fbar"], b["fbar"], unknown),
-        holds_g_low=_holds(acc.min_g >= b["g_low"], b["g_low"], unknown),
-        holds_gbar=_holds(acc.max_g <= b["gbar"], b["gbar"], unknown),
+        max_abs_x2=max_abs_x2,
+        holds_fbar=_holds(max_abs_f <= b["fbar"], b["fbar"], unknown),
+        holds_g_low=_holds(min_g >= b["g_low"], b["g_low"], unknown),
+        holds_gbar=_holds(max_g <= b["gbar"], b["gbar"], unknown),
         holds_eps=_holds(acc.max_abs_d <= b["eps"], b["eps"], unknown),
-        holds_nu=_holds(acc.max_abs_x2 <= b["nu"], b["nu"], unknown),
+        holds_nu=_holds(max_abs_x2 <= b["nu"], b["nu"], unknown),
         holds_delta1=_holds(acc.max_abs_xd1 <= b["delta1"], b["delta1"], False),
         holds_delta2=_holds(acc.max_abs_xd2 <= b["delta2"], b["delta2"], False),
         holds_gain=jnp.asarray(gain_covers, acc.n.dtype),

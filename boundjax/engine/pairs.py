@@ -9,9 +9,9 @@ parts of a complex array. The arithmetic on each part is the real one, bit for b
 ``+`` and ``where`` act on both parts alike, ``maximum`` here takes each part's own
 (complex numbers have no order). Reference workload, float64, assumption extremes at the
 RK4 stages: 1.2-1.4x the trajectory-steps per second of four real running maxima. Not
-everywhere: the metric accumulator as ten pairs made sweeps 5-25 % faster (0-5 % once
-RK4's stages carried f and g) but the tuning job's forward-mode gradient 1.3-1.7x
-slower, so it stays real.
+everywhere: the whole metric accumulator as ten pairs made sweeps 5-25 % faster (0-5 %
+once RK4's stages carried f and g) but the tuning job's forward-mode gradient 1.3-1.7x
+slower, so only its plant extremes, which the stage loop carries, are pairs.
 
 Example:
     >>> import jax.numpy as jnp

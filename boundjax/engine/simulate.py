@@ -172,15 +172,15 @@ def _rate(plant, xs, f, g, v):
     return _split(state_rate(plant, jnp.stack(xs), f, g, v))
 
 
-def _rhs_held(scn, u, observe: bool):
+def _rhs_held(scn, u, diverged, observe: bool):
     """Plant right-hand side ``rhs(xs, t)`` with u held, and (``observe``) what the plant
-    saw there (``metrics.extremes``)."""
+    saw there: ``metrics.seen`` and |d|."""
 
     def rhs(xs, t):
         d = scn.disturbance(t)
         f, g = f_and_g(scn.plant, jnp.stack(xs), t)
         rate = _rate(scn.plant, xs, f, g, u + d)
-        return (rate, M.extremes(xs, f, g, d)) if observe else rate
+        return (rate, (M.seen(xs, f, g, diverged), jnp.abs(d))) if observe else rate
 
     return rhs
 
@@ -190,20 +190,20 @@ def _prepare(scn):
     return lambda xs, t: pairs.pack(*f_and_g(scn.plant, jnp.stack(xs), t))
 
 
-def _slope_held(scn, u, observe: bool):
+def _slope_held(scn, u, diverged, observe: bool):
     """``slope(xs, fg, d)`` with u held, from the prepared (f, g) and d at the stage time;
-    with ``observe`` also what the plant saw there (as ``_packed`` pairs; |d| is left to
-    the caller, which has every d)."""
+    with ``observe`` also what the plant saw there (``metrics.seen``; |d| is left to the
+    caller, which has every d)."""
 
     def slope(xs, fg, d):
         f, g = pairs.unpack(fg)
         rate = _rate(scn.plant, xs, f, g, u + d)
-        return (rate, _packed(M.extremes(xs, f, g, None))) if observe else rate
+        return (rate, M.seen(xs, f, g, diverged)) if observe else rate
 
     return slope
 
 
-def _rhs_continuous(scn, observe: bool):
+def _rhs_continuous(scn, diverged, observe: bool):
     """Plant plus controller state, the control law re-evaluated at each stage."""
 
     def rhs(z, t):
@@ -215,21 +215,9 @@ def _rhs_continuous(scn, observe: bool):
         f, g = f_and_g(scn.plant, x, t)
         d = scn.disturbance(t)
         rates = (_rate(scn.plant, xs, f, g, u + d), scn.controller.adapt(c, y, ref, t, u))
-        return (rates, M.extremes(xs, f, g, d)) if observe else rates
+        return (rates, (M.seen(xs, f, g, diverged), jnp.abs(d))) if observe else rates
 
     return rhs
-
-
-def _packed(seen):
-    """(|f|, -g, g, |x2|) as two pairs (``engine.pairs``): two arrays for the RK4 stage
-    loop to carry where four would each cost it a pass over memory per stage."""
-    f_abs, g_neg, g_pos, x2_abs = seen
-    return pairs.pack(f_abs, x2_abs), pairs.pack(g_neg, g_pos)
-
-
-def _unpacked(packed, d_abs):
-    (f_abs, x2_abs), (g_neg, g_pos) = (pairs.unpack(z) for z in packed)
-    return f_abs, g_neg, g_pos, d_abs, x2_abs
 
 
 def _finite(tree):
@@ -285,38 +273,41 @@ def _ahead(sim, scn, xs, t, prev: Ahead | None, fg=None) -> Ahead:
     return dataclasses.replace(ahead, d=pairs.pack(d, half), d_end=scn.disturbance(t + h))
 
 
-def _advance(sim, scn, xs, c, t, ahead: Ahead):
-    """One sample's control and integration: ``(u, xs_next, c_next, seen, fg_next)``;
-    ``seen``: the maxima of ``metrics.extremes`` over the sample and, with ``flags =
-    "stages"``, every later stage of the integrator in its interval; ``fg_next``: (f, g)
-    at (xs_next, t + h) where the integrator has them, else None."""
+def _advance(sim, scn, xs, c, t, ahead: Ahead, acc):
+    """One sample's control and integration: ``(u, xs_next, c_next, seen, d_abs,
+    fg_next)``; ``seen``: ``acc``'s running maxima of ``metrics.seen`` with the sample's
+    and, with ``flags = "stages"``, every later stage of the integrator in its interval;
+    ``d_abs``: max |d| over the same points; ``fg_next``: (f, g) at (xs_next, t + h) where
+    the integrator has them, else None."""
     ctrl, h = scn.controller, scn.Ts / sim.substeps
     ref, noise, d, f, g, d_half, d_end = ahead.values()
     y = jnp.stack([xs[0] + noise, *xs[1:]])  # not x.at[0].add: XLA keeps that a scatter
-    observe = sim.flags == "stages"
-    seen = M.extremes(xs, f, g, d)  # the sample's own; the stages' maxima start from it
+    observe, diverged = sim.flags == "stages", acc.diverged
+    # the running maxima with the sample's own; the stages' maxima start from them, so
+    # they leave the stage loop as the accumulator's next (no loop after it to merge)
+    seen = M.seen_so_far(acc, M.seen(xs, f, g, diverged))
+    d_abs = jnp.abs(d)
+    observed = (seen, d_abs) if observe else None  # for integrators that evaluate d too
     if sim.mode == "continuous":
         u = ctrl.control(c, y, ref, t)
-        rhs = _rhs_continuous(scn, observe)
-        out = integrate(rhs, (xs, c), t, h, *_steps(sim), observed=seen if observe else None)
-        (xs_next, c_next), seen = out if observe else (out, seen)
-        return u, xs_next, c_next, seen, None
+        rhs = _rhs_continuous(scn, diverged, observe)
+        out = integrate(rhs, (xs, c), t, h, *_steps(sim), observed=observed)
+        (xs_next, c_next), (seen, d_abs) = out if observe else (out, (seen, d_abs))
+        return u, xs_next, c_next, seen, d_abs, None
     u, c_next = ctrl.step(c, y, ref, t, scn.Ts)
     k1 = _rate(scn.plant, xs, f, g, u + d)  # the first stage, from the shared f, g, d
     if d_end is None:
-        rhs = _rhs_held(scn, u, observe)
-        out = integrate(rhs, xs, t, h, *_steps(sim), k1=k1, observed=seen if observe else None)
-        xs_next, seen = out if observe else (out, seen)
-        return u, xs_next, c_next, seen, None
-    observed = _packed((*seen[:3], seen[4])) if observe else None  # |d|: below
-    slope = _slope_held(scn, u, observe)
-    xs_next, stages, fg_next = rk4_step_carried(
-        slope, _prepare(scn), xs, t, h, k1, (d_half, d_end), observed
+        rhs = _rhs_held(scn, u, diverged, observe)
+        out = integrate(rhs, xs, t, h, *_steps(sim), k1=k1, observed=observed)
+        xs_next, (seen, d_abs) = out if observe else (out, (seen, d_abs))
+        return u, xs_next, c_next, seen, d_abs, None
+    slope = _slope_held(scn, u, diverged, observe)
+    xs_next, stages, fg_next = rk4_step_carried(  # d is known: only seen is observed
+        slope, _prepare(scn), xs, t, h, k1, (d_half, d_end), seen if observe else None
     )
     if observe:  # |d| over the sample and its later stage times
-        d_abs = jnp.maximum(jnp.maximum(seen[3], jnp.abs(d_half)), jnp.abs(d_end))
-        seen = _unpacked(stages, d_abs)
-    return u, xs_next, c_next, seen, fg_next
+        seen, d_abs = stages, jnp.maximum(jnp.maximum(d_abs, jnp.abs(d_half)), jnp.abs(d_end))
+    return u, xs_next, c_next, seen, d_abs, fg_next
 
 
 def _steps(sim: Sim) -> tuple:
@@ -331,7 +322,7 @@ def _sample(sim: Sim, scn: Scenario):
         xs, c, acc, ahead = carry
         ref = ahead.values()[0]
         x, t = jnp.stack(xs), k * Ts
-        u, xs_next, c_next, seen, fg_next = _advance(sim, scn, xs, c, t, ahead)
+        u, xs_next, c_next, seen, d_abs, fg_next = _advance(sim, scn, xs, c, t, ahead, acc)
         e, _ = tracking_error(x, ref)
         acc = M.update(
             acc,
@@ -340,6 +331,7 @@ def _sample(sim: Sim, scn: Scenario):
             e=e,
             u=u,
             seen=seen,
+            d_abs=d_abs,
             xd1=ref[1],
             xd2=ref[2],
             band=scn.band,

@@ -95,3 +95,28 @@ def test_sample_flags_are_an_explicit_choice():
     assert float(m.max_abs_d) < 1e-9 and float(m.holds_eps) == 1.0  # what "samples" means
     with pytest.raises(ValueError, match="Sim.flags"):
         Sim(20, flags="midpoints")
+
+
+def _growing_f(x, t, p):  # f and g grow with t: a frozen trajectory's later evaluations
+    return p["a"] * t + 0.0 * x[0]  # would raise the maxima if they were counted
+
+
+def _growing_g(x, t, p):
+    return 1.0 + p["b"] * t + 0.0 * x[0]
+
+
+@pytest.mark.parametrize(
+    "integrator, flags", [("rk4", "stages"), ("rk4", "samples"), ("euler", "stages")]
+)
+def test_the_plant_extremes_stop_at_divergence(integrator, flags):
+    plant = AffinePlant({"a": 1e3, "b": 10.0}, _growing_f, _growing_g, order=1)
+    c = BoundController(alpha=1.0, g_low=0.5, fbar=10.0, gbar=2.0, eps=1.0, delta1=1.0, order=1)
+    scn = Scenario(plant, c, Sines(0.0), np.array([0.0]), 0.01, x_max=1.0)
+    m, _ = simulate(scn, Sim(100, integrator=integrator, flags=flags, dtype="float64"))
+    assert bool(m.diverged) and float(m.diverge_time) < 0.5  # of a 1 s horizon
+    # the last counted sample is t_n-1 = diverge_time - Ts; RK4's stages reach diverge_time
+    staged = integrator == "rk4" and flags == "stages"
+    t_last = float(m.diverge_time) - (0.0 if staged else 0.01)
+    assert float(m.max_abs_f) == pytest.approx(1e3 * t_last, rel=1e-12)
+    assert float(m.max_g) == pytest.approx(1.0 + 10.0 * t_last, rel=1e-12)
+    assert float(m.min_g) == 1.0 and float(m.max_abs_x2) == 0.0

@@ -198,7 +198,8 @@ def _metrics(e, diverged, Ts=0.01, band=BAND):
     def sample(acc, inp):
         k, ek, div = inp
         acc = M.mark_diverged(acc, div)
-        kw = dict(u=0.0, seen=M.extremes((0.0, 0.0), 0.0, 1.0, 0.0), xd1=0.0, xd2=0.0)
+        seen = M.seen_so_far(acc, M.seen((0.0, 0.0), 0.0, 1.0, acc.diverged))
+        kw = dict(u=0.0, seen=seen, d_abs=0.0, xd1=0.0, xd2=0.0)
         return M.update(acc, t=k * Ts, Ts=Ts, e=ek, band=band, transient=0.0, **kw), None
 
     ks = jnp.arange(e.shape[0], dtype=float)
