@@ -59,7 +59,7 @@ class Sim:
         flags: where the assumption extremes (max |f|, min/max g, max |d|, max |x2|) and so
             the ``holds_*`` flags are taken: "stages" (default), every point where the
             integrator evaluates the plant; "samples", the sample instants only, which a
-            disturbance peaking between samples escapes, but 14-16 % faster on the
+            disturbance peaking between samples escapes, but 11-14 % faster on the
             reference workload (XLA:CPU, 32 768 rows x 500 steps, median of eight rounds)
             because the stage loop then carries no extremes.
     """
