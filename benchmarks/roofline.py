@@ -304,6 +304,24 @@ def op_table(dtypes) -> list:
     return rows
 
 
+def op_table_one_core(dtypes) -> list:
+    """``op_table`` in a child process pinned to one CPU with one host device: one core's
+    rates. With every core allowed, XLA:CPU splits each [8192] loop over its thread pool,
+    which costs more than it gains at that size: the polynomial sin/cos measured 1.0
+    Gelem/s in float32 against 1.69-1.71 pinned, and the roofline of ``throughput.py``
+    drifted from run to run (float32 2.2-2.8e8 where the same work pinned gives 3.5e8)."""
+    cpu = min(os.sched_getaffinity(0))
+    argv = [__file__, "--ops-worker", "--dtypes", *dtypes]
+    # pinned before anything is imported, so every thread the child starts inherits it
+    code = (
+        f"import os, runpy, sys; os.sched_setaffinity(0, {{{cpu}}}); sys.argv = {argv!r}; "
+        "sys.path.insert(0, os.path.dirname(sys.argv[0])); "
+        "runpy.run_path(sys.argv[0], run_name='__main__')"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def _timed(fn) -> float:
     t0 = time.perf_counter()
     fn()
@@ -501,8 +519,13 @@ def main(argv=None) -> None:
     ap.add_argument("--skip", nargs="*", default=[], choices=["lowering", "ops", "devices"])
     ap.add_argument("--out", default=str(W.OUT_DIR))
     ap.add_argument("--devices-worker", nargs=2, metavar=("VARIANT", "N_DEVICES"))
+    ap.add_argument("--ops-worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
+    if args.ops_worker:  # child of op_table_one_core: pinned by its parent
+        W.setup_jax(1)
+        print(json.dumps(op_table(args.dtypes)))
+        return
     if args.devices_worker:
         variant, n_dev = args.devices_worker
         W.setup_jax(int(n_dev))
@@ -531,8 +554,9 @@ def main(argv=None) -> None:
 
     ops = []
     if "ops" not in args.skip:
-        ops = op_table(args.dtypes)
-        md += ["", "## Element throughput (Gelem/s; in cache: [8192] x 2000 passes)", ""]
+        ops = op_table_one_core(args.dtypes)
+        title = "Element throughput (Gelem/s, one pinned core; in cache: [8192] x 2000 passes)"
+        md += ["", f"## {title}", ""]
         cols = ["dtype", "op", "in_cache_small_Gelem_s", "in_cache_wide_Gelem_s"]
         md.append(W.md_table(ops, [*cols, "streaming_Gelem_s"]))
         print(md[-1], flush=True)

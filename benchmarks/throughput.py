@@ -20,9 +20,11 @@ drift on a shared machine hits all alike:
 
 Before anything is timed the peers' metrics are checked against the engine's
 (``workload.check_agreement``; the hand-tuned one also on its extra metrics). The SIMD
-roofline is the least transcendental and division work of one trajectory-step (8 sin/cos
-pairs, 1 tanh, 4 divisions) at this CPU's in-cache XLA element rates
-(``roofline.op_table``) on every core; each rate is reported as a fraction of it.
+roofline is the least transcendental and division work of one trajectory-step (6 sin/cos
+pairs: one per RK4 stage and d at t + h/2 and t + h, the reference being the same in every
+row; 1 tanh; 4 divisions) at this CPU's in-cache XLA element rates, measured on one pinned
+core (``roofline.op_table_one_core``), times the cores; each rate is reported as a
+fraction of it.
 
 Writes ``out/benchmarks/throughput.csv`` and ``throughput.md`` and prints the table.
 """
@@ -41,7 +43,7 @@ import tuned as T  # first: it sets numba's target before numba loads
 import workload as W
 
 PEERS = ("numpy", "numba", "tuned")
-MIN_WORK = {"poly sin+cos": 8, "jnp.tanh": 1, "divide": 4}  # per trajectory-step
+MIN_WORK = {"poly sin+cos": 6, "jnp.tanh": 1, "divide": 4}  # per trajectory-step
 
 
 class Case:
@@ -112,10 +114,10 @@ def rounds(cases: dict, cmd_args, repeats: int, budget: float) -> dict:
 
 def roofline_rate(dtypes, cores: int) -> dict:
     """Trajectory-steps/s if only ``MIN_WORK`` cost, at the in-cache SIMD rates, on
-    ``cores`` cores (``roofline.op_table`` measures one)."""
+    ``cores`` cores (``roofline.op_table_one_core`` measures one)."""
     import roofline
 
-    rate = {(r["dtype"], r["op"]): r for r in roofline.op_table(dtypes)}
+    rate = {(r["dtype"], r["op"]): r for r in roofline.op_table_one_core(dtypes)}
     out = {}
     for d in dtypes:
         ns = sum(n / rate[(d, op)]["in_cache_small_Gelem_s"] for op, n in MIN_WORK.items())
