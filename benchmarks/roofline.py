@@ -8,9 +8,10 @@ Sections (``--skip lowering ops devices`` drops those three):
   lowering  how XLA:CPU lowers sin/cos/tanh/exp: compile each in a subprocess with
             --xla_dump_to and list the libm symbols its object file calls (sin, sinf: a
             scalar call per element) next to whether the IR is vectorized.
-  ops       element throughput (Gelem/s) of jnp.sin, cos, tanh, exp, divide and of the
-            polynomial sin/cos below: in cache (a [8192] array, 2000 fori_loop passes:
-            the regime of a batch step) and streaming (a 2^22 array; np.sin too).
+  ops       element throughput (Gelem/s, in a child process pinned to one CPU) of jnp.sin,
+            cos, tanh, exp, divide and of the polynomial sin/cos below: in cache (a [8192]
+            array, 2000 fori_loop passes: the regime of a batch step) and streaming (a
+            2^22 array; np.sin too).
   hlo       sin/cos/tanh/divide per trajectory-step in the optimized HLO of the compiled
             scan body (``rollout_batch.lower(...).compile().as_text()``), for each variant
             below, against the minimum that the maths needs.
@@ -522,7 +523,7 @@ def main(argv=None) -> None:
     ap.add_argument("--ops-worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
-    if args.ops_worker:  # child of op_table_one_core: pinned by its parent
+    if args.ops_worker:  # child of op_table_one_core, pinned to one CPU before any import
         W.setup_jax(1)
         print(json.dumps(op_table(args.dtypes)))
         return

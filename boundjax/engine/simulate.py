@@ -172,19 +172,6 @@ def _rate(plant, xs, f, g, v):
     return _split(state_rate(plant, jnp.stack(xs), f, g, v))
 
 
-def _rhs_held(scn, u, diverged, observe: bool):
-    """Plant right-hand side ``rhs(xs, t)`` with u held, and (``observe``) what the plant
-    saw there: ``metrics.seen`` and |d|."""
-
-    def rhs(xs, t):
-        d = scn.disturbance(t)
-        f, g = f_and_g(scn.plant, jnp.stack(xs), t)
-        rate = _rate(scn.plant, xs, f, g, u + d)
-        return (rate, (M.seen(xs, f, g, diverged), jnp.abs(d))) if observe else rate
-
-    return rhs
-
-
 def _prepare(scn):
     """``prepare(xs, t)``: (f, g) at (x, t) as a pair, what every slope there needs."""
     return lambda xs, t: pairs.pack(*f_and_g(scn.plant, jnp.stack(xs), t))
@@ -201,6 +188,19 @@ def _slope_held(scn, u, diverged, observe: bool):
         return (rate, M.seen(xs, f, g, diverged)) if observe else rate
 
     return slope
+
+
+def _rhs_held(scn, u, diverged, observe: bool):
+    """``_slope_held`` as a right-hand side ``rhs(xs, t)`` that evaluates f, g and d
+    itself (integrators without carried stages), and with ``observe`` also |d|."""
+    slope, prepare = _slope_held(scn, u, diverged, observe), _prepare(scn)
+
+    def rhs(xs, t):
+        d = scn.disturbance(t)
+        out = slope(xs, prepare(xs, t), d)
+        return (out[0], (out[1], jnp.abs(d))) if observe else out
+
+    return rhs
 
 
 def _rhs_continuous(scn, diverged, observe: bool):
