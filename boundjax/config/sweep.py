@@ -453,7 +453,8 @@ def scenario_table(spec: SweepSpec):
             cols[a.field] = np.tile(_from_unit(a.dist, a.params, draws[a.field]), len(points))
             where = f"axes.random.{a.path.name} (a drawn value)"
             field_range(spec.raw, a.path).check(where, cols[a.field], allow_nan=False)
-    return pd.DataFrame(cols, index=pd.RangeIndex(spec.n_rows, name="row"))
+    # copy=False: one block per column, not a consolidating 2-D copy (0.2 s at 1e6 rows)
+    return pd.DataFrame(cols, index=pd.RangeIndex(spec.n_rows, name="row"), copy=False)
 
 
 # --- the batched pytree -----------------------------------------------------------------

@@ -17,6 +17,7 @@ import os
 import resource
 import shutil
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -132,21 +133,28 @@ def preflight(spec: specmod.SweepSpec, out: Path, chunk_size: int | None = None,
     check_dtype(spec.sim)
     check_target(out)
     check_size(spec, out)
-    table = specmod.scenario_table(spec)
-    ends = table.iloc[[0, len(table) - 1]]  # shapes do not depend on values: one trace
-    runners, compile_s = {}, 0.0
-    for name in spec.controllers:
-        scn = specmod.batch(spec, name, ends)
-        if chunk_size is None:
-            jax.eval_shape(lambda s: rollout_batch(spec.sim, s), scn)
-            continue
-        if say:
-            say(f"compiling {name}")
-        t0 = time.perf_counter()
-        runners[name] = _runner(spec, name, scn, chunk_size)
-        compile_s += time.perf_counter() - t0
-        if say:
-            say(f"compiled in {time.perf_counter() - t0:.1f} s")
+    # Start-up runs on one thread: the table is drawn (numpy, mostly outside the GIL) on
+    # the idle core while the rollout traces and compiles here, for a nominal row (shapes
+    # do not depend on values: one trace). 1e6 rows: 0.1-0.35 s of start-up saved.
+    with ThreadPoolExecutor(1) as pool:
+        drawing = pool.submit(specmod.scenario_table, spec)
+        runners, compile_s = {}, 0.0
+        for name in spec.controllers:
+            scn = specmod.batch(spec, name, pd.DataFrame(index=pd.RangeIndex(1)))
+            if chunk_size is None:
+                jax.eval_shape(lambda s: rollout_batch(spec.sim, s), scn)
+                continue
+            if say:
+                say(f"compiling {name}")
+            t0 = time.perf_counter()
+            runners[name] = _runner(spec, name, scn, chunk_size)
+            compile_s += time.perf_counter() - t0
+            if say:
+                say(f"compiled in {time.perf_counter() - t0:.1f} s")
+        table = drawing.result()
+    ends = table.iloc[[0, len(table) - 1]]
+    for name in spec.controllers:  # the relations between fields, on drawn values
+        specmod.batch(spec, name, ends)
     return table, runners, compile_s
 
 

@@ -36,7 +36,11 @@ def write_frame(df: pd.DataFrame, path: Path, meta: dict | None = None, columns=
     # it, gives up and re-encodes, 4x the write time of an 8192-row chunk, larger files.
     names = [f.name for f in table.schema if not pa.types.is_floating(f.type)]
     sink = pa.BufferOutputStream()
-    pq.write_table(table, sink, write_page_checksum=True, use_dictionary=names)
+    # No column statistics: nothing here filters by them, and they cost a quarter of the
+    # write (32 768 rows x 42 columns: 7.0 ms against 9.3).
+    pq.write_table(
+        table, sink, write_page_checksum=True, use_dictionary=names, write_statistics=False
+    )
     data = memoryview(sink.getvalue())
     atomic_write(path, lambda p: p.write_bytes(data))
     return hashlib.sha256(data).hexdigest()
