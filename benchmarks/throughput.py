@@ -190,17 +190,6 @@ def markdown(rows: list, header: str) -> str:
     return "\n".join(out) + "\n"
 
 
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown CPU"
-
-
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[100_000])
@@ -232,7 +221,7 @@ def main(argv=None) -> None:
     rows = summarize(cases, times, args, roof, diffs)
     header = (
         f"# Throughput, reference workload ({args.steps} steps, RK4, Ts = 1 ms)\n\n"
-        f"{time.strftime('%Y-%m-%d')}, {cpu_model()}, {os.cpu_count()} CPUs, jax "
+        f"{time.strftime('%Y-%m-%d')}, {W.cpu_model()}, {os.cpu_count()} CPUs, jax "
         f"{jax.__version__}, {len(jax.devices())} engine device(s); load average "
         f"{load0:.2f} at start, {os.getloadavg()[0]:.2f} at end. Trajectory-steps/s = rows "
         f"x steps / best wall time of {args.repeats} round-robin rounds, compile apart; "

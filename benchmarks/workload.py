@@ -64,6 +64,18 @@ def setup_jax(devices: int | None = None, x64: bool = True) -> None:
         )
 
 
+def cpu_model() -> str:
+    """The CPU's model name (Linux), for the reports' headers."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown CPU"
+
+
 def load_spec(n: int, n_steps: int | None = None, dtype: str | None = None):
     """The reference spec with ``samples = n`` (and optionally n_steps / dtype replaced),
     parsed from the TOML file's own tables (not a parsed spec's normalised ``raw``)."""

@@ -44,7 +44,8 @@ def _axpy(z, h, dz):
 
 
 def _maximum(seen, obs):
-    return jax.tree.map(pairs.maximum, seen, obs)
+    with jax.named_scope("observed"):
+        return jax.tree.map(pairs.maximum, seen, obs)
 
 
 def euler_step(rhs, z, t, h, k1=None, observed=None):

@@ -174,7 +174,12 @@ def _rate(plant, xs, f, g, v):
 
 def _prepare(scn):
     """``prepare(xs, t)``: (f, g) at (x, t) as a pair, what every slope there needs."""
-    return lambda xs, t: pairs.pack(*f_and_g(scn.plant, jnp.stack(xs), t))
+
+    def prepare(xs, t):
+        with jax.named_scope("plant"):
+            return pairs.pack(*f_and_g(scn.plant, jnp.stack(xs), t))
+
+    return prepare
 
 
 def _slope_held(scn, u, diverged, observe: bool):
@@ -285,8 +290,9 @@ def _advance(sim, scn, xs, c, t, ahead: Ahead, acc):
     observe, diverged = sim.flags == "stages", acc.diverged
     # the running maxima with the sample's own; the stages' maxima start from them, so
     # they leave the stage loop as the accumulator's next (no loop after it to merge)
-    seen = M.seen_so_far(acc, M.seen(xs, f, g, diverged))
-    d_abs = jnp.abs(d)
+    with jax.named_scope("observed"):
+        seen = M.seen_so_far(acc, M.seen(xs, f, g, diverged))
+        d_abs = jnp.abs(d)
     observed = (seen, d_abs) if observe else None  # for integrators that evaluate d too
     if sim.mode == "continuous":
         u = ctrl.control(c, y, ref, t)
@@ -294,7 +300,8 @@ def _advance(sim, scn, xs, c, t, ahead: Ahead, acc):
         out = integrate(rhs, (xs, c), t, h, *_steps(sim), observed=observed)
         (xs_next, c_next), (seen, d_abs) = out if observe else (out, (seen, d_abs))
         return u, xs_next, c_next, seen, d_abs, None
-    u, c_next = ctrl.step(c, y, ref, t, scn.Ts)
+    with jax.named_scope("control"):
+        u, c_next = ctrl.step(c, y, ref, t, scn.Ts)
     k1 = _rate(scn.plant, xs, f, g, u + d)  # the first stage, from the shared f, g, d
     if d_end is None:
         rhs = _rhs_held(scn, u, diverged, observe)
@@ -306,7 +313,9 @@ def _advance(sim, scn, xs, c, t, ahead: Ahead, acc):
         slope, _prepare(scn), xs, t, h, k1, (d_half, d_end), seen if observe else None
     )
     if observe:  # |d| over the sample and its later stage times
-        seen, d_abs = stages, jnp.maximum(jnp.maximum(d_abs, jnp.abs(d_half)), jnp.abs(d_end))
+        with jax.named_scope("observed"):
+            d_abs = jnp.maximum(jnp.maximum(d_abs, jnp.abs(d_half)), jnp.abs(d_end))
+        seen = stages
     return u, xs_next, c_next, seen, d_abs, fg_next
 
 
@@ -315,42 +324,50 @@ def _steps(sim: Sim) -> tuple:
 
 
 def _sample(sim: Sim, scn: Scenario):
-    """The scan body over samples: ``(xs, c, acc, ahead), k -> (...), Trace``."""
+    """The scan body over samples: ``(xs, c, acc, ahead), k -> (...), Trace``.
+
+    Its parts carry ``jax.named_scope``s (integrate, plant, control, observed, metrics,
+    divergence, signals), which XLA keeps in each loop's metadata, so a profile says what
+    each loop computes (``benchmarks/loops.py``)."""
     Ts, ctrl = scn.Ts, scn.controller
 
     def sample(carry, k):
         xs, c, acc, ahead = carry
         ref = ahead.values()[0]
         x, t = jnp.stack(xs), k * Ts
-        u, xs_next, c_next, seen, d_abs, fg_next = _advance(sim, scn, xs, c, t, ahead, acc)
+        with jax.named_scope("integrate"):
+            u, xs_next, c_next, seen, d_abs, fg_next = _advance(sim, scn, xs, c, t, ahead, acc)
         e, _ = tracking_error(x, ref)
-        acc = M.update(
-            acc,
-            t=t,
-            Ts=Ts,
-            e=e,
-            u=u,
-            seen=seen,
-            d_abs=d_abs,
-            xd1=ref[1],
-            xd2=ref[2],
-            band=scn.band,
-            transient=scn.transient,
-        )
-        ok = _finite((xs_next, c_next, u))
-        x_max = jnp.broadcast_to(jnp.asarray(scn.x_max), (len(xs_next),))  # one, or per state
-        inside = [jnp.abs(a) <= x_max[i] for i, a in enumerate(xs_next)]
-        ok = functools.reduce(jnp.logical_and, inside, ok)
-        acc = M.mark_diverged(acc, ~ok)
-        keep = acc.diverged
-        if fg_next is not None:  # a frozen trajectory keeps the (f, g) of the state it kept
-            fg_next = jnp.where(keep, ahead.fg, fg_next)
-        xs_next, c_next = jax.tree.map(
-            lambda new, old: jnp.where(keep, old, new), (xs_next, c_next), (xs, c)
-        )
+        with jax.named_scope("metrics"):
+            acc = M.update(
+                acc,
+                t=t,
+                Ts=Ts,
+                e=e,
+                u=u,
+                seen=seen,
+                d_abs=d_abs,
+                xd1=ref[1],
+                xd2=ref[2],
+                band=scn.band,
+                transient=scn.transient,
+            )
+        with jax.named_scope("divergence"):
+            ok = _finite((xs_next, c_next, u))
+            x_max = jnp.broadcast_to(jnp.asarray(scn.x_max), (len(xs_next),))  # one or per state
+            inside = [jnp.abs(a) <= x_max[i] for i, a in enumerate(xs_next)]
+            ok = functools.reduce(jnp.logical_and, inside, ok)
+            acc = M.mark_diverged(acc, ~ok)
+            keep = acc.diverged
+            if fg_next is not None:  # a frozen trajectory keeps the (f, g) of the state it kept
+                fg_next = jnp.where(keep, ahead.fg, fg_next)
+            xs_next, c_next = jax.tree.map(
+                lambda new, old: jnp.where(keep, old, new), (xs_next, c_next), (xs, c)
+            )
         s = ctrl.surface(x, ref)
         record = Trace(t=t, x=x, xd=ref[0], e=e, s=s, u=u, V=0.5 * s * s)
-        ahead = _ahead(sim, scn, xs_next, (k + 1) * Ts, ahead, fg_next)
+        with jax.named_scope("signals"):
+            ahead = _ahead(sim, scn, xs_next, (k + 1) * Ts, ahead, fg_next)
         return (xs_next, c_next, acc, ahead), record
 
     return jax.checkpoint(sample) if sim.checkpoint else sample

@@ -1,0 +1,23 @@
+"""``benchmarks/loops.py`` gives each loop of the compiled step to the part of the step
+that computes it, by the ``jax.named_scope``s of ``simulate._sample``. Every part must
+reach the optimized HLO's metadata, or its loops would be counted as "other"."""
+
+import collections
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+import loops as L  # noqa: E402
+import workload as W  # noqa: E402
+
+from boundjax.config.sweep import shared_leaves  # noqa: E402
+from boundjax.engine.batching import BatchRunner  # noqa: E402
+
+
+def test_every_part_of_the_step_names_its_loops():
+    spec, _, scn = W.draw(32, 5, "float32")
+    runner = BatchRunner(spec.sim, scn, shared=shared_leaves(spec, W.CONTROLLER))
+    parts = collections.Counter(L.loop_parts(runner.compiled.as_text()).values())
+    assert set(L.SCOPES) <= set(parts), parts
+    assert parts["metrics"] >= 10, parts  # the accumulator: a loop per field
+    assert parts["other"] <= 2, parts  # scalar counters of the two loops at most
