@@ -124,8 +124,9 @@ def tables(dtype: str, p: dict, top: int) -> str:
     ]
     for part, (loops, ns) in sorted(by_part.items(), key=lambda kv: -kv[1][1]):
         lines.append(f"| {part} | {loops:.0f} | {ns / row_steps:.2f} | {ns / total:.1%} |")
-    lines += ["", f"The {top} costliest loops:", "", "| loop | part | ns per call-row |"]
-    lines.append("|---|---|---:|")
+    if top:
+        lines += ["", f"The {top} costliest loops:", "", "| loop | part | ns per call-row |"]
+        lines.append("|---|---|---:|")
     for name, ns in p["durations"].most_common(top):
         per_row = ns / p["calls"][name] / p["rows"]
         lines.append(f"| `{name}` | {p['parts'][name]} | {per_row:.3f} |")
