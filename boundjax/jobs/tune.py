@@ -64,7 +64,7 @@ logger = logging.getLogger("boundjax.tune")
 
 # Measured (``benchmark`` in ``boundjax tune sweeps/tune_example2.toml``; cart-pole, RK4,
 # 1000 scenarios x 2000 steps, float32, 2 CPU devices): a forward-mode gradient costs
-# 1.2-1.8 forward passes for P = 1 and 2.3-2.7 for P = 3, no residuals; a reverse-mode one 8-15
+# 1.2-1.9 forward passes for P = 1 and 2.3-3.3 for P = 3, no residuals; a reverse-mode one 8-16
 # forward passes (the job does not checkpoint the scan body) and 244-252 MB of residuals.
 # Forward mode therefore wins for a handful of parameters.
 FORWARD_MAX_PARAMS = 6
