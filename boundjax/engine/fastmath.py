@@ -87,7 +87,15 @@ def sincos(x):
 
 @sincos.defjvp
 def _sincos_jvp(primals, tangents):
-    s, c = sincos(primals[0])
+    x = _float(primals[0])
+    # Divided by one, computed (1 + 0 x: 1 exactly, NaN where x is not finite, as sin x
+    # is), so that XLA:CPU does not fuse the polynomials into every tangent's loop: it
+    # duplicates cheap producers into each consumer, and a batch of P tangents ``[P, N]``
+    # would re-compute them P times per element; a division is never duplicated. Tuning
+    # job, cart-pole, 3 parameters, float32: J and its forward-mode gradient 24.2-24.7 ms
+    # against 29.2-29.6 (best of 15 calls, alternating runs); J alone 8.3-8.5 either way.
+    one = 1.0 + 0.0 * x
+    s, c = (v / one for v in sincos(x))
     dx = tangents[0]
     return (s, c), (c * dx, -s * dx)
 

@@ -8,11 +8,12 @@ fixed for the run. The objective (per-scenario terms, the loss, a diverged scena
 constant ``divergence_loss``, the aggregate J) is ``boundjax.engine.objective``.
 
 Gradients go through the ``lax.scan`` rollout (``simulate.rollout``, one trajectory, vmapped
-outward), per scenario: forward mode (``jax.jacfwd``: one tangent per parameter, no
-residuals) or reverse mode (``jax.grad``; residuals of every step, chunked over scenarios to
-bound memory). A scenario whose gradient is not finite (a chattering loop amplifies tangents
-until they overflow) is masked out of dJ/dtheta with a double ``where``; the count of masked
-scenarios goes into the history.
+outward): forward mode (``jax.jvp``, one tangent per parameter, the tangents batched
+outside the scenarios: ``_forward``; no residuals) or reverse mode (``jax.grad``;
+residuals of every step, chunked over scenarios to bound memory). A scenario whose
+gradient is not finite (a chattering loop amplifies tangents until they overflow) is masked
+out of dJ/dtheta with a double ``where``; the count of masked scenarios goes into the
+history.
 
 A tuning that cannot go on fails (``TuneError``, with a message): every scenario masked or
 diverged (no gradient to follow), J or the parameters non-finite. It warns (logger
@@ -63,11 +64,15 @@ from boundjax.engine.simulate import Sim, check_dtype, rollout
 logger = logging.getLogger("boundjax.tune")
 
 # Measured (``benchmark`` in ``boundjax tune sweeps/tune_example2.toml``; cart-pole, RK4,
-# 1000 scenarios x 2000 steps, float32, 2 CPU devices): a forward-mode gradient costs
-# 1.2-1.9 forward passes for P = 1 and 2.3-3.3 for P = 3, no residuals; a reverse-mode one 8-16
-# forward passes (the job does not checkpoint the scan body) and 244-252 MB of residuals.
-# Forward mode therefore wins for a handful of parameters.
+# 1000 scenarios x 2000 steps, float32, 2 CPU devices): J with a forward-mode gradient costs
+# 1.75-1.80 forward passes for P = 1 and 2.94-2.95 for P = 3, no residuals; with a
+# reverse-mode one 29-32 forward passes (the job does not checkpoint the scan body) and
+# 244-252 MB of residuals. Forward mode therefore wins for a handful of parameters.
 FORWARD_MAX_PARAMS = 6
+# Scenarios per device vectorized at once in forward mode, so that the tangents' ``[P,
+# chunk]`` arrays stay small (same case, 3 parameters, J and its gradient, best of 15
+# calls: 64 rows 25.2 ms, 128 rows 23.8-24.7, 256 rows 27.8, all 500 rows 29.2-29.3).
+FORWARD_CHUNK = 128
 REVERSE_BYTES_PER_STEP = 400  # float32; doubled for float64
 REVERSE_MEMORY_BYTES = 2 << 30  # reverse mode runs scenarios in chunks that fit this
 STALE = ("landscape.csv", "compare.json", "grid.csv", "random_search.csv")
@@ -89,40 +94,58 @@ def with_params(scn, locations: tuple, values):
     return scn
 
 
-def _row(theta, obj, scn, *, sim, locations, kind):
-    """One scenario: (loss, raw terms [4], diverged, jac [P'])."""
+def _row(theta, obj, scn, *, sim, locations):
+    """One scenario: ``(loss, (loss, raw terms [4], diverged))``."""
+    m, _ = rollout(sim, with_params(scn, locations, jnp.exp(theta)))
+    raw = objmod.raw_terms(obj, m, scn, sim)
+    value = objmod.row_loss(obj, raw, m.diverged)
+    return value, (value, raw, m.diverged)
 
-    def f(th):
-        m, _ = rollout(sim, with_params(scn, locations, jnp.exp(th)))
-        raw = objmod.raw_terms(obj, m, scn, sim)
-        value = objmod.row_loss(obj, raw, m.diverged)
-        return value, (value, raw, m.diverged)
 
-    if kind == "value":
-        value, raw, div = f(theta)[1]
-        return value, raw, div, jnp.zeros((0,), theta.dtype)
-    if kind == "forward":
-        jac, (value, raw, div) = jax.jacfwd(f, has_aux=True)(theta)
-    else:
-        jac, (value, raw, div) = jax.grad(f, has_aux=True)(theta)
-    return value, raw, div, jac
+def _forward(f, theta):
+    """``jax.jacfwd(f, has_aux=True)(theta)`` for a batched ``f: [P] -> [B]``, as ``(jac
+    [B, P], aux)``, with the tangents' axis outside the batch's. jacfwd inside a vmap over
+    the rows puts it last, so every tangent array is ``[B, P]`` with P = 3 innermost and
+    every primal coefficient a broadcast along it; outside, the tangents are ``[P, B]``
+    and a coefficient is one ``[B]`` row reused. Cart-pole, 1000 scenarios x 2000 steps,
+    float32, 3 parameters: see the README's Performance."""
+
+    def push(tangent):
+        return jax.jvp(f, (theta,), (tangent,), has_aux=True)
+
+    basis = jnp.eye(theta.shape[0], dtype=theta.dtype)
+    _, jac, aux = jax.vmap(push, out_axes=(None, 0, None))(basis)
+    return jac.T, aux
 
 
 def _rows(theta, obj, scn, *, sim, locations, kind, chunk, mesh, shared):
-    """Every scenario, sharded over ``mesh``; ``chunk`` bounds the scenarios vectorized at
-    once (reverse mode's residual memory). ``shared[i]``: the scenario's leaf i is the same
-    in every row and passed unbatched (no axis sets it), as ``engine.batching`` does."""
+    """Every scenario: ``(loss, raw terms [4], diverged, jac [P'])``, each ``[N, ...]``,
+    sharded over ``mesh``; ``chunk`` bounds the scenarios vectorized at once (reverse
+    mode's residual memory). ``shared[i]``: the scenario's leaf i is the same in every row
+    and passed unbatched (no axis sets it), as ``engine.batching`` does."""
     leaves, treedef = jax.tree.flatten(scn)
     mine, fixed = batching.split(leaves, shared)
-    row = functools.partial(_row, sim=sim, locations=locations, kind=kind)
+    row = functools.partial(_row, sim=sim, locations=locations)
 
     def local(theta, obj, mine, fixed):
-        def one(rows):  # one scenario's batched leaves; the shared ones are constants
-            return row(theta, obj, batching.rejoin(treedef, shared, rows, fixed))
+        def one(th, rows):  # one scenario's batched leaves; the shared ones are constants
+            return row(th, obj, batching.rejoin(treedef, shared, rows, fixed))
+
+        def block(rows):  # a chunk of scenarios, vectorized
+            many = jax.vmap(one, in_axes=(None, 0))
+            if kind == "value":
+                value, raw, div = many(theta, rows)[1]
+                return value, raw, div, jnp.zeros((value.shape[0], 0), theta.dtype)
+            if kind == "forward":
+                jac, (value, raw, div) = _forward(lambda th: many(th, rows), theta)
+            else:
+                grad = jax.grad(one, has_aux=True)
+                jac, (value, raw, div) = jax.vmap(grad, in_axes=(None, 0))(theta, rows)
+            return value, raw, div, jac
 
         if chunk >= mine[0].shape[0]:
-            return jax.vmap(one)(mine)
-        return jax.lax.map(one, mine, batch_size=chunk)
+            return block(mine)
+        return _chunked(block, mine, chunk)
 
     # check_vma=False: the engine's scan starts from constants (unvarying across devices)
     # that become per-device values; the rows are independent, so nothing is lost.
@@ -130,6 +153,17 @@ def _rows(theta, obj, scn, *, sim, locations, kind, chunk, mesh, shared):
     specs = (replicated, replicated, [batch] * len(mine), [replicated] * len(fixed))
     sharded = jax.shard_map(local, mesh=mesh, in_specs=specs, out_specs=batch, check_vma=False)
     return sharded(theta, obj, mine, fixed)
+
+
+def _chunked(block, leaves, chunk):
+    """``block`` over the rows of ``leaves`` in chunks of ``chunk`` rows (the last padded
+    by repeating row 0, then cut), one chunk at a time."""
+    n = leaves[0].shape[0]
+    pad = -n % chunk
+    padded = [jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]) if pad else a for a in leaves]
+    split = [a.reshape(-1, chunk, *a.shape[1:]) for a in padded]
+    out = jax.lax.map(block, split)
+    return jax.tree.map(lambda a: a.reshape(n + pad, *a.shape[2:])[:n], out)
 
 
 _STATIC = ("sim", "locations", "kind", "chunk", "mesh", "shared")
@@ -198,11 +232,12 @@ class Problem:
         return batching.mesh()
 
     def static(self, kind: str) -> dict:
-        """The static arguments of the jitted entry points for ``kind``; reverse mode runs
-        the scenarios in chunks whose residuals fit ``REVERSE_MEMORY_BYTES``."""
+        """The static arguments of the jitted entry points for ``kind``; forward mode runs
+        the scenarios in chunks of ``FORWARD_CHUNK``, reverse mode in chunks whose
+        residuals fit ``REVERSE_MEMORY_BYTES``."""
         mesh = self.mesh
         n_local = self.real.shape[0] // mesh.size
-        chunk = n_local
+        chunk = min(n_local, FORWARD_CHUNK) if kind == "forward" else n_local
         if kind == "reverse":
             per_row = self.sim.n_steps * REVERSE_BYTES_PER_STEP
             per_row *= 2 if self.sim.dtype == "float64" else 1
@@ -811,12 +846,19 @@ class Benchmark:
     reverse: Cost
 
 
-def benchmark(prob: Problem, repeats: int = 7) -> Benchmark:
+def benchmark(prob: Problem, repeats: int = 7, calls: int = 3) -> Benchmark:
     """Cost of J (one forward pass over the scenarios) and of J with dJ/dtheta in forward
-    and reverse mode: run time (best of ``repeats``), cost in forward passes (the median over
-    rounds of the ratio within a round: the three run back to back, so a shared machine's
-    drift cancels), XLA temporary memory, and compile time (0 when this process already
-    compiled it)."""
+    and reverse mode: run time (the best of ``repeats`` rounds; in each, J and the
+    forward-mode gradient run ``calls`` times back to back, then reverse mode once), cost
+    in forward passes (best run over J's best run), XLA temporary memory, and compile time
+    (0 when this process already compiled it).
+
+    A short pass is slow right after a long one or a pause: J (8 ms, cart-pole, 1000
+    scenarios x 2000 steps) took 17-26 ms right after a reverse-mode gradient, 8.2-8.6 ms
+    from its second call on, and 12-15 ms after a 0.5 s sleep. So J's first call of a
+    round does not count, and the ratio is of best runs: the median of per-round ratios,
+    each against J's first call after reverse mode, made the 3-parameter forward-mode
+    gradient look 2.7 forward passes where it was 5.6."""
     theta = prob.put(prob.theta0[None])
     kinds = ("value", "forward", "reverse")
     exes, info = {}, {}
@@ -832,16 +874,14 @@ def benchmark(prob: Problem, repeats: int = 7) -> Benchmark:
         mem = exes[kind].memory_analysis()
         temp = (mem.temp_size_in_bytes / 2**20) if mem is not None else math.nan
         info[kind] = (temp, compile_s, prob.static(kind)["chunk"])
-    times = {kind: [] for kind in kinds}
+    best = dict.fromkeys(kinds, math.inf)
     for _ in range(repeats):
         for kind in kinds:
-            t0 = time.perf_counter()
-            jax.block_until_ready(exes[kind](theta, *prob.args()))
-            times[kind].append(time.perf_counter() - t0)
-    costs = {}
-    for kind in kinds:
-        ratio = float(np.median(np.asarray(times[kind]) / np.asarray(times["value"])))
-        costs[kind] = Cost(min(times[kind]), ratio, *info[kind])
+            for _ in range(1 if kind == "reverse" else calls):
+                t0 = time.perf_counter()
+                jax.block_until_ready(exes[kind](theta, *prob.args()))
+                best[kind] = min(best[kind], time.perf_counter() - t0)
+    costs = {kind: Cost(best[kind], best[kind] / best["value"], *info[kind]) for kind in kinds}
     return Benchmark(len(prob.names), prob.n_rows, prob.sim.n_steps, **costs)
 
 

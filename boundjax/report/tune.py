@@ -787,9 +787,10 @@ def _compare_section(c: Comparison, res: TuneResult) -> list[str]:
         "",
         "### Cost of a gradient",
         "",
-        f"{b.n_scenarios} scenarios x {b.n_steps} samples, best of 7 runs after "
-        "compilation; `x forward pass` is the median over the 7 rounds of the ratio to the "
-        "forward pass run in the same round. Reverse mode stores every step's residuals "
+        f"{b.n_scenarios} scenarios x {b.n_steps} samples, best of 7 rounds after "
+        "compilation (J and the forward-mode gradient three calls in a row in each); `x "
+        "forward pass` is a pass's best run over J's. Reverse mode stores every step's "
+        "residuals "
         "(the tuning job does not set `Sim(checkpoint=True)`, which would keep only the scan "
         "carry per sample and recompute the rest); forward mode carries "
         "one tangent per parameter.",

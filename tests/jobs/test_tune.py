@@ -114,6 +114,25 @@ def test_forward_and_reverse_mode_agree(prob):
     np.testing.assert_allclose(rev.objective, fwd.objective, rtol=1e-12)
 
 
+def test_scenarios_in_chunks_give_the_gradient_of_all_at_once(monkeypatch):
+    """Forward mode in chunks of 3 of 7 scenarios (the last padded), reverse mode in chunks
+    of 1 (its memory bound): the objective and gradient of every scenario at once."""
+    raw = copy.deepcopy(SPEC)
+    raw["sweep"]["samples"] = 7
+    s = _spec(raw)
+    whole = tune.problem(s, tunecfg.parse(s))
+    values = _values(whole)[None]
+    want = tune.evaluate(whole, values, kind="forward")
+    monkeypatch.setattr(tune, "FORWARD_CHUNK", 3)
+    monkeypatch.setattr(tune, "REVERSE_MEMORY_BYTES", 1)
+    chunked = tune.problem(s, tunecfg.parse(s))
+    assert chunked.static("forward")["chunk"] == 3 and chunked.static("reverse")["chunk"] == 1
+    for kind in ("forward", "reverse"):
+        got = tune.evaluate(chunked, values, kind=kind)
+        np.testing.assert_allclose(got.grad, want.grad, rtol=1e-9, atol=0)
+        np.testing.assert_allclose(got.objective, want.objective, rtol=1e-12)
+
+
 def test_non_finite_scenario_gradients_are_masked(prob):
     # e = 0 throughout: RMSE = 0 is finite, d sqrt(x)/dx at 0 is not
     prob = prob.unshared()  # the reference is the same in every row: batch it to edit row 1
