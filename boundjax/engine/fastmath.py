@@ -13,6 +13,7 @@ Cephes (float32) minimax kernels on |r| <= pi/4. ``sincos`` is the one primitive
 carries a custom JVP (d(sin, cos) = (cos, -sin) dx), so autodiff (the reference
 derivatives, gradients) stays on it, and picks the polynomials on CPU and the backend's
 native sin/cos elsewhere (``lax.platform_dependent``: GPUs have fast native ones).
+``state_sincos`` is the same function with a JVP for batched tangents, for plants.
 """
 
 from __future__ import annotations
@@ -77,27 +78,43 @@ def _float(x):
     return x if jnp.issubdtype(x.dtype, jnp.floating) else x.astype(jnp.result_type(float))
 
 
-@jax.custom_jvp
-def sincos(x):
+def _sincos(x):
     """(sin x, cos x): the polynomials on CPU, the backend's own elsewhere (GPUs have
     fast native sin/cos); chosen when lowering, so one trace serves both."""
     x = _float(x)
     return jax.lax.platform_dependent(x, cpu=poly_sincos, default=_native_sincos)
 
 
-@sincos.defjvp
-def _sincos_jvp(primals, tangents):
-    x = _float(primals[0])
-    # Divided by one, computed (1 + 0 x: 1 exactly, NaN where x is not finite, as sin x
-    # is), so that XLA:CPU does not fuse the polynomials into every tangent's loop: it
-    # duplicates cheap producers into each consumer, and a batch of P tangents ``[P, N]``
-    # would re-compute them P times per element; a division is never duplicated. Tuning
-    # job, cart-pole, 3 parameters, float32: J and its forward-mode gradient 24.2-24.7 ms
-    # against 29.2-29.6 (best of 15 calls, alternating runs); J alone 8.3-8.5 either way.
-    one = 1.0 + 0.0 * x
-    s, c = (v / one for v in sincos(x))
-    dx = tangents[0]
-    return (s, c), (c * dx, -s * dx)
+def _with_jvp(kept: bool):
+    """``_sincos`` with the JVP d(sin, cos) = (cos, -sin) dx; with ``kept``, sin and cos
+    divided by one, computed (1 + 0 x: 1 exactly, NaN where x is not finite, as sin x is)
+    before the tangents use them. XLA:CPU fuses cheap producers into each of their
+    consumers, so a batch of P tangents ``[P, N]`` would evaluate the polynomials P times
+    per element; a division it never duplicates. The division costs where the tangent is
+    not batched: the references' derivatives in time (a sweep with the reference's
+    frequency swept, float32: 148-150 M trajectory-steps/s with it against 153-155)."""
+    fn = jax.custom_jvp(_sincos)
+
+    @fn.defjvp
+    def jvp(primals, tangents):
+        x = _float(primals[0])
+        s, c = fn(x)
+        if kept:
+            one = 1.0 + 0.0 * x
+            s, c = s / one, c / one
+        dx = tangents[0]
+        return (s, c), (c * dx, -s * dx)
+
+    return fn
+
+
+sincos = _with_jvp(kept=False)
+sincos.__doc__ = _sincos.__doc__
+# For a plant's state: the tuning job's forward-mode gradients batch their tangents. Tuning
+# job, cart-pole, 3 parameters, float32: J and its gradient 24.2-24.7 ms against 29.2-29.6
+# with ``sincos`` (best of 15 calls, alternating runs); J alone 8.3-8.5 ms either way.
+state_sincos = _with_jvp(kept=True)
+state_sincos.__doc__ = "``sincos`` whose JVP keeps sin and cos for batched tangents."
 
 
 def sin(x):

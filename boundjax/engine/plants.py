@@ -55,7 +55,9 @@ class FirstOrderExample:
 
     def f(self, x, t):
         return (
-            self.f0 + self.f1 * fastmath.sin(x[0]) ** 2 + self.f2 / (1.0 + fastmath.cos(t) ** 2)
+            self.f0
+            + self.f1 * fastmath.state_sincos(x[0])[0] ** 2
+            + self.f2 / (1.0 + fastmath.cos(t) ** 2)
         )  # (23)
 
     def g(self, x, t):
@@ -84,7 +86,7 @@ class CartPole:
 
     def fg(self, x, t):
         """(f, g) from one sin/cos of theta (``fg_of``)."""
-        s, c = fastmath.sincos(x[0])
+        s, c = fastmath.state_sincos(x[0])
         return self.fg_of(s, c, x[1])
 
     def fg_of(self, sin_theta, cos_theta, omega):

@@ -43,35 +43,41 @@ def test_derivatives_are_cos_and_minus_sin():
     np.testing.assert_allclose(jax.vmap(jax.grad(fastmath.cos))(x), -np.sin(x), atol=1e-15)
 
 
-def test_the_jvp_gives_sincos_bit_for_bit_and_nan_where_x_is_not_finite():
+@pytest.mark.parametrize("fn", [fastmath.sincos, fastmath.state_sincos])
+def test_the_jvp_gives_sincos_bit_for_bit_and_nan_where_x_is_not_finite(fn):
     x = jnp.array([-1e4, -7.0, -0.0, 0.3, 2.0, 1e4, np.inf, np.nan])
-    (s, c), (ds, dc) = jax.jvp(fastmath.sincos, (x,), (jnp.ones_like(x),))
+    (s, c), (ds, dc) = jax.jvp(fn, (x,), (jnp.ones_like(x),))
     want_s, want_c = fastmath.sincos(x)
-    np.testing.assert_array_equal(s, want_s)  # divided by an exact 1
+    np.testing.assert_array_equal(s, want_s)  # state_sincos: divided by an exact 1
     np.testing.assert_array_equal(c, want_c)
     np.testing.assert_array_equal(ds, want_c)
     np.testing.assert_array_equal(dc, -want_s)
     assert np.all(np.isnan(np.asarray(s[-2:])))
 
 
-def test_a_batch_of_tangents_does_not_recompute_the_polynomials():
-    """Forward mode with P tangents batched ``[P, N]`` (the tuning job's): XLA:CPU fuses
-    cheap producers into each consumer, so the tangents' loop would evaluate the sin/cos
-    polynomials (one range reduction, ``round-nearest-even``) P times per element."""
+def _polynomials_in_tangent_loops(fn) -> tuple:
+    """(in a loop over P = 3 batched tangents, anywhere): whether XLA:CPU's compiled forward
+    mode of x -> x sin x + cos x evaluates the polynomials (their range reduction,
+    ``round-nearest-even``) there."""
 
     def f(x):
-        s, c = fastmath.sincos(x)
+        s, c = fn(x)
         return s * x + c
 
     def jac(x):
-        def push(t):
-            return jax.jvp(f, (x,), (t,))[1]
-
-        return jax.vmap(push)(jnp.broadcast_to(x, (3, *x.shape)) * 0 + jnp.arange(3.0)[:, None])
+        tangents = jnp.arange(3.0)[:, None] * jnp.ones_like(x)[None]
+        return jax.vmap(lambda t: jax.jvp(f, (x,), (t,))[1])(tangents)
 
     hlo = jax.jit(jac).lower(jnp.linspace(0.0, 1.0, 128)).compile().as_text()
     computations = re.split(r"\n(?=\S)", hlo)  # a header at column 0, its body indented
     batched = [c for c in computations if "[3,128]" in c.split("\n")[0].split("->")[-1]]
     assert batched, "no loop over the batch of tangents"
-    assert not any("round-nearest-even" in c for c in batched)
-    assert any("round-nearest-even" in c for c in computations)  # the polynomials are there
+    return tuple(any("round-nearest-even" in c for c in cs) for cs in (batched, computations))
+
+
+def test_a_batch_of_tangents_does_not_recompute_the_state_polynomials():
+    """Forward mode with P tangents batched ``[P, N]`` (the tuning job's): XLA:CPU fuses
+    cheap producers into each consumer, so with ``sincos`` the tangents' loop evaluates
+    the polynomials P times per element; ``state_sincos`` keeps them out."""
+    assert _polynomials_in_tangent_loops(fastmath.sincos) == (True, True)
+    assert _polynomials_in_tangent_loops(fastmath.state_sincos) == (False, True)
