@@ -550,9 +550,11 @@ def _result_section(res: TuneResult) -> list[str]:
         f"parameters, evaluated without a gradient, J = {num(last.objective)}).",
         "",
         f"{opt.n_simulations} trajectory simulations in {opt.wall_s:.1f} s "
-        f"(compilation {opt.compile_s:.1f} s); one iteration {num(opt.step_s, 3)} s, one "
-        f"forward pass of J {num(opt.forward_s, 3)} s: a {opt.mode}-mode gradient costs "
-        f"{opt.step_s / opt.forward_s:.2f} forward passes. Scenarios masked out of the "
+        f"(compilation {opt.compile_s:.1f} s); one iteration (J, its {opt.mode}-mode "
+        f"gradient and the optimizer's update; median) {num(opt.step_s, 3)} s, one forward "
+        f"pass of J (best of 3, after the iterations) {num(opt.forward_s, 3)} s: an "
+        f"iteration costs {opt.step_s / opt.forward_s:.2f} forward passes. Scenarios masked "
+        "out of the "
         f"gradient (a non-finite loss or gradient), summed over the {n_grad} gradient "
         f"iterations: {masked} of {n_grad * res.n_scenarios}; at most {diverged} of "
         f"{res.n_scenarios} diverged at one iterate.",
@@ -807,7 +809,7 @@ def summary(res: TuneResult, comparison: Comparison | None = None) -> str:
     lines = [
         f"tuned {line} (iteration {opt.best.iteration}, the lowest J): J "
         f"{num(opt.history[0].objective)} -> {num(opt.best.objective)} in {opt.wall_s:.1f} s "
-        f"({opt.n_simulations} trajectory simulations, {opt.mode} mode, gradient = "
+        f"({opt.n_simulations} trajectory simulations, {opt.mode} mode, an iteration = "
         f"{opt.step_s / opt.forward_s:.2f} forward passes)"
     ]
     lines += [f"warning (iteration {w.iteration}): {w.message}" for w in res.warnings]
