@@ -109,7 +109,6 @@ def _with_jvp(kept: bool):
 
 
 sincos = _with_jvp(kept=False)
-sincos.__doc__ = _sincos.__doc__
 # For a plant's state: the tuning job's forward-mode gradients batch their tangents. Tuning
 # job, cart-pole, 3 parameters, float32: J and its gradient 24.2-24.7 ms against 29.2-29.6
 # with ``sincos`` (best of 15 calls, alternating runs); J alone 8.3-8.5 ms either way.

@@ -107,8 +107,7 @@ def _forward(f, theta):
     [B, P], aux)``, with the tangents' axis outside the batch's. jacfwd inside a vmap over
     the rows puts it last, so every tangent array is ``[B, P]`` with P = 3 innermost and
     every primal coefficient a broadcast along it; outside, the tangents are ``[P, B]``
-    and a coefficient is one ``[B]`` row reused. Cart-pole, 1000 scenarios x 2000 steps,
-    float32, 3 parameters: see the README's Performance."""
+    and a coefficient is one ``[B]`` row reused (the README's "Tuning" measures it)."""
 
     def push(tangent):
         return jax.jvp(f, (theta,), (tangent,), has_aux=True)
@@ -120,9 +119,10 @@ def _forward(f, theta):
 
 def _rows(theta, obj, scn, *, sim, locations, kind, chunk, mesh, shared):
     """Every scenario: ``(loss, raw terms [4], diverged, jac [P'])``, each ``[N, ...]``,
-    sharded over ``mesh``; ``chunk`` bounds the scenarios vectorized at once (reverse
-    mode's residual memory). ``shared[i]``: the scenario's leaf i is the same in every row
-    and passed unbatched (no axis sets it), as ``engine.batching`` does."""
+    sharded over ``mesh``; ``chunk`` bounds the scenarios vectorized at once (the
+    tangents' size, reverse mode's residual memory). ``shared[i]``: the scenario's leaf i
+    is the same in every row and passed unbatched (no axis sets it), as
+    ``engine.batching`` does."""
     leaves, treedef = jax.tree.flatten(scn)
     mine, fixed = batching.split(leaves, shared)
     row = functools.partial(_row, sim=sim, locations=locations)
@@ -855,10 +855,10 @@ def benchmark(prob: Problem, repeats: int = 7, calls: int = 3) -> Benchmark:
 
     A short pass is slow right after a long one or a pause: J (8 ms, cart-pole, 1000
     scenarios x 2000 steps) took 17-26 ms right after a reverse-mode gradient, 8.2-8.6 ms
-    from its second call on, and 12-15 ms after a 0.5 s sleep. So J's first call of a
-    round does not count, and the ratio is of best runs: the median of per-round ratios,
-    each against J's first call after reverse mode, made the 3-parameter forward-mode
-    gradient look 2.7 forward passes where it was 5.6."""
+    from its second call on, and 12-15 ms after a 0.5 s sleep. Hence the calls in a row
+    and the ratio of best runs: the median of per-round ratios against J's one call after
+    reverse mode made the code before this one's 3-parameter forward-mode gradient look
+    2.75 forward passes, where best over best it was 6.7."""
     theta = prob.put(prob.theta0[None])
     kinds = ("value", "forward", "reverse")
     exes, info = {}, {}

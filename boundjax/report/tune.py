@@ -553,11 +553,10 @@ def _result_section(res: TuneResult) -> list[str]:
         f"(compilation {opt.compile_s:.1f} s); one iteration (J, its {opt.mode}-mode "
         f"gradient and the optimizer's update; median) {num(opt.step_s, 3)} s, one forward "
         f"pass of J (best of 3, after the iterations) {num(opt.forward_s, 3)} s: an "
-        f"iteration costs {opt.step_s / opt.forward_s:.2f} forward passes. Scenarios masked "
-        "out of the "
-        f"gradient (a non-finite loss or gradient), summed over the {n_grad} gradient "
-        f"iterations: {masked} of {n_grad * res.n_scenarios}; at most {diverged} of "
-        f"{res.n_scenarios} diverged at one iterate.",
+        f"iteration costs {opt.step_s / opt.forward_s:.2f} forward passes. Scenarios "
+        "masked out of the gradient (a non-finite loss or gradient), summed over the "
+        f"{n_grad} gradient iterations: {masked} of {n_grad * res.n_scenarios}; at most "
+        f"{diverged} of {res.n_scenarios} diverged at one iterate.",
         "",
         "![](figures/history.png)",
         "",
@@ -792,8 +791,8 @@ def _compare_section(c: Comparison, res: TuneResult) -> list[str]:
         f"{b.n_scenarios} scenarios x {b.n_steps} samples, best of 7 rounds after "
         "compilation (J and the forward-mode gradient three calls in a row in each); `x "
         "forward pass` is a pass's best run over J's. Reverse mode stores every step's "
-        "residuals "
-        "(the tuning job does not set `Sim(checkpoint=True)`, which would keep only the scan "
+        "residuals (the tuning job does not set `Sim(checkpoint=True)`, which would keep "
+        "only the scan "
         "carry per sample and recompute the rest); forward mode carries "
         "one tangent per parameter.",
         "",
