@@ -67,7 +67,7 @@ logger = logging.getLogger("boundjax.tune")
 # 1000 scenarios x 2000 steps, float32, 2 CPU devices): J with a forward-mode gradient costs
 # 1.75-1.80 forward passes for P = 1 and 2.94-2.95 for P = 3, no residuals; with a
 # reverse-mode one 29-32 forward passes (the job does not checkpoint the scan body) and
-# 244-252 MB of residuals. Forward mode therefore wins for a handful of parameters.
+# 233-252 MB of residuals. Forward mode therefore wins for a handful of parameters.
 FORWARD_MAX_PARAMS = 6
 # Scenarios per device vectorized at once in forward mode, so that the tangents' ``[P,
 # chunk]`` arrays stay small (same case, 3 parameters, J and its gradient, best of 15
