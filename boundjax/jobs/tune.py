@@ -65,7 +65,7 @@ logger = logging.getLogger("boundjax.tune")
 
 # Measured (``benchmark`` in ``boundjax tune sweeps/tune_example2.toml``; cart-pole, RK4,
 # 1000 scenarios x 2000 steps, float32, 2 CPU devices): J with a forward-mode gradient costs
-# 1.75-1.80 forward passes for P = 1 and 2.94-2.95 for P = 3, no residuals; with a
+# 1.75-1.80 forward passes for P = 1 and 2.90-3.00 for P = 3, no residuals; with a
 # reverse-mode one 29-32 forward passes (the job does not checkpoint the scan body) and
 # 233-252 MB of residuals. Forward mode therefore wins for a handful of parameters.
 FORWARD_MAX_PARAMS = 6
