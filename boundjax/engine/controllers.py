@@ -239,7 +239,11 @@ class BoundController(Controller):
 
     def control(self, state, y, ref, t):
         s = self.surface(y, ref)
-        return -(self.alpha * jnp.abs(s) + self.lumped_gain()) / self.g_low * self.switching(s)
+        # times 1 / g_low, not divided by it: where g_low is the same in every row (the
+        # reference workload), a division of one number per sample, not one per row
+        return (
+            -(self.alpha * jnp.abs(s) + self.lumped_gain()) * (1.0 / self.g_low) * self.switching(s)
+        )
 
     def adapt(self, state, y, ref, t, u):
         return ()
