@@ -14,8 +14,10 @@ by hand for a SIMD CPU:
     tanh as a polynomial (|x| < 0.625) or 1 - 2 / (exp(2|x|) + 1) with a polynomial exp
     and an exact 2^n from selects: no libm call, so nothing breaks the vector loop;
   * loop invariants hoisted (1/(mc + m), m/(mc + m), m l/(mc + m), 1/g_low), one division
-    per RK4 stage, d(t + h/2) shared by stages 2 and 3; no sensor noise (the workload has
-    none, which ``workload.params`` checks).
+    per RK4 stage, d(t + h/2) shared by stages 2 and 3, d(t + h) carried to the next step
+    as its d(t), a reference that every row shares evaluated once per step (as the engine
+    does: 6 sin/cos per row and step, the roofline's least work); no sensor noise (the
+    workload has none, which ``workload.params`` checks).
 
 ``run_tuned(p, n_steps)`` returns the ``workload`` metric dict plus the other metrics
 (``EXTRA``), so its agreement with boundjax can be checked on all of them.
@@ -203,12 +205,13 @@ def _lane_step(dtype: str):
         return Q[X.d_offset, j] + Q[X.d_amp, j] * sincos(Q[X.d_omega, j] * t + Q[X.d_phase, j])[0]
 
     @jit
-    def rk4(Q, j, th, om, u, t, h, inv):
+    def rk4(Q, j, th, om, u, t, h, inv, d1):
         """The RK4 step and what the plant saw over its four stages, as the engine's flags
-        need it: max |f|, min g, max g, max |d|, max |x2|."""
+        need it: max |f|, min g, max g, max |d|, max |x2|; and d(t + h), the next step's
+        d(t). ``d1``: d(t), the previous step's d(t + h)."""
         l, a, m_mt, ml_mt, imt = Q[X.l, j], Q[X.a, j], inv[0, j], inv[1, j], inv[2, j]  # noqa: E741
         h2 = h / two
-        d1, d2, d4 = dist(Q, j, t), dist(Q, j, t + h2), dist(Q, j, t + h)
+        d2, d4 = dist(Q, j, t + h2), dist(Q, j, t + h)
         b1, f1, g1 = slope(th, om, u + d1, l, a, m_mt, ml_mt, imt)
         a2 = om + h2 * b1
         b2, f2, g2 = slope(th + h2 * om, a2, u + d2, l, a, m_mt, ml_mt, imt)
@@ -222,19 +225,25 @@ def _lane_step(dtype: str):
         g_lo, g_hi = min(min(g1, g2), min(g3, g4)), max(max(g1, g2), max(g3, g4))
         d_abs = max(max(abs(d1), abs(d2)), abs(d4))
         x2_abs = max(max(abs(om), abs(a2)), max(abs(a3), abs(a4)))
-        return th_n, om_n, f_abs, g_lo, g_hi, d_abs, x2_abs
+        return th_n, om_n, f_abs, g_lo, g_hi, d_abs, x2_abs, d4
 
     @jit
-    def step(Q, acc, st, inv, j, kf):
+    def reference(Q, j, kf):
+        """sin and cos of the reference's phase at t = k Ts, for lane j."""
+        return sincos(Q[X.xd_omega, j] * (kf * Q[X.Ts, j]) + Q[X.xd_phase, j])
+
+    @jit
+    def step(Q, acc, st, inv, j, kf, xs, xc):
+        """``xs, xc``: ``reference(Q, j, kf)``, which the caller evaluates once per step
+        where every lane has the same reference and Ts."""
         th, om, Ts = st[0, j], st[1, j], Q[X.Ts, j]
         t = kf * Ts
-        xs, xc = sincos(Q[X.xd_omega, j] * t + Q[X.xd_phase, j])
         xa, xw = Q[X.xd_amp, j], Q[X.xd_omega, j]
         e = th - (Q[X.xd_offset, j] + xa * xs)
         xd1 = xa * (xc * xw)
         sv = (om - xd1) + Q[X.beta, j] * e
         u = -(Q[X.alpha, j] * abs(sv) + Q[X.K, j]) * inv[3, j] * tanh(Q[X.q, j] * sv)
-        th_n, om_n, f, g_lo, g_hi, d, x2 = rk4(Q, j, th, om, u, t, Ts, inv)
+        th_n, om_n, f, g_lo, g_hi, d, x2, st[2, j] = rk4(Q, j, th, om, u, t, Ts, inv, st[2, j])
         xd2 = -xa * (xs * xw) * xw
         _account(acc, j, t, Ts, e, u, f, g_lo, g_hi, d, x2, xd1, xd2, Q, th_n, om_n)
         live = acc[A.diverged, j] == zero
@@ -242,7 +251,7 @@ def _lane_step(dtype: str):
         st[1, j] = om_n if live else om
 
     _account = _accountant(dtype)
-    return step
+    return step, reference, dist
 
 
 @functools.cache
@@ -293,15 +302,21 @@ def _accountant(dtype: str):
     return account
 
 
+# The reference's rows: where they are the same in every row, the kernel evaluates x_d once
+# per step, as the engine does with a leaf every row shares.
+REFERENCE = ("Ts", "xd_amp", "xd_omega", "xd_phase", "xd_offset")
+
+
 @functools.cache
-def _kernel(dtype: str):
+def _kernel(dtype: str, shared_reference: bool):
     """``kernel(P, n_steps, acc_out)``: ``P: [len(PARAMS), B]`` with B a multiple of
-    ``LANES[dtype]``; writes the accumulators ``[len(ACC), B]``."""
+    ``LANES[dtype]``; writes the accumulators ``[len(ACC), B]``. ``shared_reference``: P's
+    ``REFERENCE`` rows hold one value each."""
     import numba
 
     F = np.dtype(dtype).type
     Wn = LANES[dtype]
-    step = _lane_step(dtype)
+    step, reference, dist = _lane_step(dtype)
     init = np.array([ACC_INIT.get(k, 0.0) for k in ACC], dtype)
 
     @numba.njit(parallel=True, error_model="numpy")
@@ -310,11 +325,12 @@ def _kernel(dtype: str):
             lo = chunk * Wn
             Q = np.ascontiguousarray(P[:, lo : lo + Wn])  # the chunk's parameters [n, W]
             acc = np.empty((init.shape[0], Wn), P.dtype)
-            st = np.empty((2, Wn), P.dtype)
+            st = np.empty((3, Wn), P.dtype)  # theta, theta', d(t)
             inv = np.empty((4, Wn), P.dtype)  # hoisted: m/mt, m l/mt, 1/mt, 1/g_low
             for j in range(Wn):
                 acc[:, j] = init
                 st[0, j], st[1, j] = Q[X.theta0, j], Q[X.omega0, j]
+                st[2, j] = dist(Q, j, F(0))
                 mt = Q[X.mc, j] + Q[X.m, j]
                 inv[0, j] = Q[X.m, j] / mt
                 inv[1, j] = Q[X.m, j] * Q[X.l, j] / mt
@@ -322,8 +338,11 @@ def _kernel(dtype: str):
                 inv[3, j] = F(1) / Q[X.g_low, j]
             for k in range(n_steps):
                 kf = F(k)
+                xs, xc = reference(Q, 0, kf)
                 for j in range(Wn):  # branch-free: LLVM vectorizes across the W lanes
-                    step(Q, acc, st, inv, j, kf)
+                    if not shared_reference:
+                        xs, xc = reference(Q, j, kf)
+                    step(Q, acc, st, inv, j, kf, xs, xc)
             acc_out[:, lo : lo + Wn] = acc
 
     return kernel
@@ -338,7 +357,8 @@ def run_tuned(p: dict | np.ndarray, n_steps: int) -> dict:
     if Bp != B:  # pad to whole chunks by repeating the last row
         P = np.ascontiguousarray(np.concatenate([P, np.repeat(P[:, -1:], Bp - B, 1)], 1))
     acc = np.empty((len(ACC), Bp), P.dtype)
-    _kernel(P.dtype.name)(P, n_steps, acc)
+    shared = all(np.all(P[X[k]] == P[X[k], 0]) for k in REFERENCE)
+    _kernel(P.dtype.name, bool(shared))(P, n_steps, acc)
     a = {k: acc[i, :B] for i, k in enumerate(ACC)}
     n = np.maximum(a["n"], 1)
     return {

@@ -81,3 +81,20 @@ def test_hand_tuned_numba_matches_boundjax(case):
     for k in T.EXTRA:
         want = np.asarray(getattr(metrics, k))
         np.testing.assert_allclose(got[k], want, rtol=RTOL, atol=1e-12, err_msg=k)
+
+
+def test_hand_tuned_numba_with_a_reference_per_row_matches_boundjax():
+    """Where rows have their own reference, the tuned kernel evaluates x_d per row (the
+    reference workload shares one, which it evaluates once per step)."""
+    pytest.importorskip("numba")
+    import tuned as T
+
+    spec, _, scn = W.draw(B, STEPS, "float64")
+    amplitude = 0.05 + 0.01 * np.arange(B)
+    scn = dataclasses.replace(
+        scn, reference=dataclasses.replace(scn.reference, amplitude=amplitude)
+    )
+    p = T.params(scn, "float64")
+    assert np.ptp(p["xd_amp"]) > 0  # the kernel's per-row branch
+    metrics, _ = simulate_batch(scn, spec.sim)
+    assert_same(T.run_tuned(p, STEPS), W.metrics_dict(metrics, B))
