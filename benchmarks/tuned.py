@@ -302,9 +302,9 @@ def _accountant(dtype: str):
     return account
 
 
-# The reference's rows: where they are the same in every row, the kernel evaluates x_d once
-# per step, as the engine does with a leaf every row shares.
-REFERENCE = ("Ts", "xd_amp", "xd_omega", "xd_phase", "xd_offset")
+# What the reference's sin/cos reads: where these rows are the same in every row, the kernel
+# evaluates it once per step, as the engine does with leaves every row shares.
+REFERENCE = ("Ts", "xd_omega", "xd_phase")
 
 
 @functools.cache

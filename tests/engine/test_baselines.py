@@ -90,11 +90,9 @@ def test_hand_tuned_numba_with_a_reference_per_row_matches_boundjax():
     import tuned as T
 
     spec, _, scn = W.draw(B, STEPS, "float64")
-    amplitude = 0.05 + 0.01 * np.arange(B)
-    scn = dataclasses.replace(
-        scn, reference=dataclasses.replace(scn.reference, amplitude=amplitude)
-    )
+    omega = 0.5 + 0.1 * np.arange(B)
+    scn = dataclasses.replace(scn, reference=dataclasses.replace(scn.reference, omega=omega))
     p = T.params(scn, "float64")
-    assert np.ptp(p["xd_amp"]) > 0  # the kernel's per-row branch
+    assert np.ptp(p["xd_omega"]) > 0  # the kernel's per-row branch
     metrics, _ = simulate_batch(scn, spec.sim)
     assert_same(T.run_tuned(p, STEPS), W.metrics_dict(metrics, B))
