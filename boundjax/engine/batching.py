@@ -36,6 +36,7 @@ import sys
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -214,6 +215,19 @@ def rejoin(treedef, shared: list, batched: list, fixed: list) -> Any:
     return treedef.unflatten([next(c) if f else next(b) for f in shared])
 
 
+def map_chunks(block, leaves: list, rows: int):
+    """``block`` (arrays of ``rows`` rows -> a pytree of ``[rows, ...]`` arrays) over
+    ``leaves`` (``[N, ...]`` each) in ``lax.map`` chunks of ``rows`` rows, one at a time,
+    outputs concatenated back to ``[N, ...]``; a last partial chunk is padded by repeating
+    row 0 (traced: inside jit) and its padding cut."""
+    n = leaves[0].shape[0]
+    pad = -n % rows
+    if pad:
+        leaves = [jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]) for a in leaves]
+    out = jax.lax.map(block, [a.reshape(-1, rows, *a.shape[1:]) for a in leaves])
+    return jax.tree.map(lambda a: a.reshape(n + pad, *a.shape[2:])[:n], out)
+
+
 def mapped(fn, sim: Sim, count: int, rows: int, treedef, shared: list):
     """One device's batch as ``lax.map`` over ``count`` sub-chunks of ``rows`` rows of
     ``vmap(fn)``, outputs concatenated back to ``[count * rows, ...]``. The local function
@@ -229,10 +243,7 @@ def mapped(fn, sim: Sim, count: int, rows: int, treedef, shared: list):
 
         if count == 1 or not mine:  # every leaf shared: one vmap over every row
             return run(mine, count * rows)
-        out = jax.lax.map(
-            lambda part: run(part, rows), [a.reshape(count, rows, *a.shape[1:]) for a in mine]
-        )
-        return jax.tree.map(lambda a: a.reshape(count * rows, *a.shape[2:]), out)
+        return map_chunks(lambda part: run(part, rows), list(mine), rows)
 
     return local
 

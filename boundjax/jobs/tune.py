@@ -145,7 +145,7 @@ def _rows(theta, obj, scn, *, sim, locations, kind, chunk, mesh, shared):
 
         if chunk >= mine[0].shape[0]:
             return block(mine)
-        return _chunked(block, mine, chunk)
+        return batching.map_chunks(block, mine, chunk)
 
     # check_vma=False: the engine's scan starts from constants (unvarying across devices)
     # that become per-device values; the rows are independent, so nothing is lost.
@@ -153,17 +153,6 @@ def _rows(theta, obj, scn, *, sim, locations, kind, chunk, mesh, shared):
     specs = (replicated, replicated, [batch] * len(mine), [replicated] * len(fixed))
     sharded = jax.shard_map(local, mesh=mesh, in_specs=specs, out_specs=batch, check_vma=False)
     return sharded(theta, obj, mine, fixed)
-
-
-def _chunked(block, leaves, chunk):
-    """``block`` over the rows of ``leaves`` in chunks of ``chunk`` rows (the last padded
-    by repeating row 0, then cut), one chunk at a time."""
-    n = leaves[0].shape[0]
-    pad = -n % chunk
-    padded = [jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]) if pad else a for a in leaves]
-    split = [a.reshape(-1, chunk, *a.shape[1:]) for a in padded]
-    out = jax.lax.map(block, split)
-    return jax.tree.map(lambda a: a.reshape(n + pad, *a.shape[2:])[:n], out)
 
 
 _STATIC = ("sim", "locations", "kind", "chunk", "mesh", "shared")
