@@ -144,8 +144,7 @@ def main(argv=None) -> None:
     ap.add_argument("--top", type=int, default=8)
     args = ap.parse_args(argv)
     os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # before JAX starts its threads
-    os.environ["BOUNDJAX_NO_HOISTING"] = "1"  # the loops as runtime calls: see the docstring
-    W.setup_jax(devices=1)
+    W.setup_jax(devices=1, hoist=False)  # the loops as runtime calls: see the docstring
     import jax
 
     text = [

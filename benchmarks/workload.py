@@ -43,13 +43,14 @@ METRICS = ("mae", "rmse", "max_abs_e")  # compared numerically; `diverged` compa
 CONTROLLER = "proposal"
 
 
-def setup_jax(devices: int | None = None, x64: bool = True) -> None:
+def setup_jax(devices: int | None = None, x64: bool = True, hoist: bool | None = None) -> None:
     """Host-device count and XLA:CPU's loop hoisting, as the CLI sets them (both must
-    precede JAX's backend start; ``BOUNDJAX_NO_HOISTING=1``: without the hoisting, for
-    comparisons), and 64-bit mode."""
+    precede JAX's backend start; ``hoist`` None: unless ``BOUNDJAX_NO_HOISTING=1``, which
+    leaves it out for comparisons), and 64-bit mode."""
     from boundjax.engine import batching  # imports jax, does not start its backend
 
-    hoist = os.environ.get("BOUNDJAX_NO_HOISTING", "0") in ("", "0")
+    if hoist is None:
+        hoist = os.environ.get("BOUNDJAX_NO_HOISTING", "0") in ("", "0")
     os.environ["XLA_FLAGS"] = batching.host_flags(os.environ.get("XLA_FLAGS", ""), devices, hoist)
     import jax
 

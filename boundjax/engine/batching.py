@@ -84,6 +84,13 @@ HOISTED = Layout(1024, {"xla_cpu_prefer_vector_width": 512})
 THUNKED = Layout(32 * 1024, {"xla_cpu_prefer_vector_width": 512, REGION_ANALYSIS: True})
 
 
+def _threshold(flags: str) -> str | None:
+    """The value of ``HOISTING``'s backend option in ``flags`` (the last one: XLA keeps
+    the last of repeated settings), None where it is not set."""
+    found = re.findall(rf"(?:=|,){HOISTING[0]}=([^,\s]*)", flags)
+    return found[-1] if found else None
+
+
 def with_hoisting(flags: str) -> str:
     """The ``XLA_FLAGS`` value ``flags`` with ``HOISTING`` among its backend options (a
     threshold set there already is kept: the user's)."""
@@ -92,7 +99,7 @@ def with_hoisting(flags: str) -> str:
     extra = [i for i, p in enumerate(parts) if p.startswith("--xla_backend_extra_options=")]
     if not extra:
         parts.append(f"--xla_backend_extra_options={key}={value}")
-    elif key not in parts[extra[-1]]:  # XLA keeps the last of repeated flags
+    elif _threshold(parts[extra[-1]]) is None:  # XLA keeps the last of repeated flags
         parts[extra[-1]] += f",{key}={value}"
     return " ".join(parts)
 
@@ -114,10 +121,8 @@ def host_flags(flags: str, devices: int | None = None, hoist: bool = True) -> st
 def hoisting(flags: str | None = None) -> bool:
     """Whether ``flags`` (default: the environment's ``XLA_FLAGS``) ask XLA:CPU to hoist
     every loop of the engine (a threshold of at least ``HOISTING``'s)."""
-    flags = os.environ.get("XLA_FLAGS", "") if flags is None else flags
-    key, value = HOISTING
-    found = re.findall(rf"(?:=|,){key}=(\d+)", flags)
-    return bool(found) and int(found[-1]) >= value
+    found = _threshold(os.environ.get("XLA_FLAGS", "") if flags is None else flags)
+    return found is not None and found.isdigit() and int(found) >= HOISTING[1]
 
 
 def cpu_layout(hoisted: bool | None = None) -> Layout:
