@@ -19,7 +19,7 @@ log = logging.getLogger("boundjax")
 
 def _configure(x64: bool, devices: int | None = None, cache: bool = True) -> None:
     """64-bit JAX on or off; ``devices`` CPU devices and XLA:CPU's loop hoisting
-    (``engine.batching.with_hoisting``; both before JAX starts its backend); the
+    (``engine.batching.with_backend_options``; both before JAX starts its backend); the
     persistent compilation cache in $XDG_CACHE_HOME/boundjax/jax (default ~/.cache), so a
     fresh process reuses the executables of earlier runs (off: ``cache=False``, i.e.
     ``--no-cache``, or BOUNDJAX_NO_CACHE=1)."""

@@ -55,10 +55,24 @@ SIMD_ROWS = 16  # rows per sub-chunk are a multiple of this (AVX-512: 16 float32
 # threshold is compiled instead into one function: a step's loops run back to back over
 # arrays that stay in L1 at 1 KiB each. HOISTING raises that threshold past every scan of
 # the engine. It is an XLA flag of the process, read once, when JAX starts its backend
-# (``with_hoisting``; the CLI, the Dask workers, the benchmarks and the tests set it).
+# (``with_backend_options``; the CLI, the Dask workers, the benchmarks and the tests set
+# it).
 # Reference workload, 32 768 rows x 500 steps on 2 devices, medians of ten calls: float32
 # 2.0-2.1e8 trajectory-steps/s hoisted against 1.6-1.7e8, float64 1.0e8 against 7.3-7.8e7.
 HOISTING = ("xla_cpu_small_while_loop_byte_threshold", 10**9)
+# LLVM's loop vectorizer, told through the same backend options (XLA:CPU hands LLVM the
+# ones not named xla_*): fold a loop's tail into masked vector iterations, interleaved
+# (complex) loads and stores masked too. By default a fused loop that reads one part of a
+# pair (``engine.pairs``; |f| from (f, g)) needs a scalar epilogue, and 16 of a
+# sub-chunk's 256 float32 rows ran scalar there: 3 700 of the 19 200 instructions of a
+# step (the compiled object code, counted). Reference workload, 32 768 rows x 500 steps,
+# medians of ten calls, alternating processes: float32 2.08-2.28e8 trajectory-steps/s
+# against 1.99-2.07e8, float64 0.99-1.05e8 against 0.98-1.05e8.
+TAIL_FOLDING = (
+    ("-tail-folding-policy", "prefer-fold-tail"),
+    ("-enable-masked-interleaved-mem-accesses", "1"),
+)
+BACKEND_OPTIONS = (HOISTING, *TAIL_FOLDING)  # what ``with_backend_options`` adds
 SMALL_CALL = "xla_cpu_small_call"  # the attribute of a hoisted loop in the compiled HLO
 REGION_ANALYSIS = "xla_cpu_copy_insertion_use_region_analysis"
 
@@ -84,23 +98,27 @@ HOISTED = Layout(1024, {"xla_cpu_prefer_vector_width": 512})
 THUNKED = Layout(32 * 1024, {"xla_cpu_prefer_vector_width": 512, REGION_ANALYSIS: True})
 
 
-def _threshold(flags: str) -> str | None:
-    """The value of ``HOISTING``'s backend option in ``flags`` (the last one: XLA keeps
-    the last of repeated settings), None where it is not set."""
-    found = re.findall(rf"(?:=|,){HOISTING[0]}=([^,\s]*)", flags)
+def _option(flags: str, key: str) -> str | None:
+    """The value of backend option ``key`` in ``flags`` (the last one: XLA keeps the last
+    of repeated settings), None where it is not set."""
+    found = re.findall(rf"(?:=|,){re.escape(key)}=([^,\s]*)", flags)
     return found[-1] if found else None
 
 
-def with_hoisting(flags: str) -> str:
-    """The ``XLA_FLAGS`` value ``flags`` with ``HOISTING`` among its backend options (a
-    threshold set there already is kept: the user's)."""
+def with_backend_options(flags: str) -> str:
+    """The ``XLA_FLAGS`` value ``flags`` with ``BACKEND_OPTIONS`` (the loop hoisting and
+    the tail folding) among its backend options; one set there already keeps the user's
+    value."""
     parts = flags.split()
-    key, value = HOISTING
     extra = [i for i, p in enumerate(parts) if p.startswith("--xla_backend_extra_options=")]
-    if not extra:
-        parts.append(f"--xla_backend_extra_options={key}={value}")
-    elif _threshold(parts[extra[-1]]) is None:  # XLA keeps the last of repeated flags
-        parts[extra[-1]] += f",{key}={value}"
+    if not extra:  # XLA keeps the last of repeated flags: options join that one
+        parts.append("--xla_backend_extra_options=")
+        extra = [len(parts) - 1]
+    last = parts[extra[-1]]
+    for key, value in BACKEND_OPTIONS:
+        if _option(last, key) is None:
+            last += f"{'' if last.endswith('=') else ','}{key}={value}"
+    parts[extra[-1]] = last
     return " ".join(parts)
 
 
@@ -109,19 +127,20 @@ DEVICE_COUNT = "--xla_force_host_platform_device_count"
 
 def host_flags(flags: str, devices: int | None = None, hoist: bool = True) -> str:
     """The ``XLA_FLAGS`` value ``flags`` with ``devices`` CPU devices (replacing a count
-    set there; None: left as it is) and, with ``hoist``, the loop hoisting
-    (``with_hoisting``): what a process running the engine sets before JAX starts."""
+    set there; None: left as it is) and, with ``hoist``, the loop hoisting and the tail
+    folding (``with_backend_options``): what a process running the engine sets before JAX
+    starts."""
     parts = flags.split()
     if devices:
         parts = [f for f in parts if not f.startswith(DEVICE_COUNT)] + [f"{DEVICE_COUNT}={devices}"]
     flags = " ".join(parts)
-    return with_hoisting(flags) if hoist else flags
+    return with_backend_options(flags) if hoist else flags
 
 
 def hoisting(flags: str | None = None) -> bool:
     """Whether ``flags`` (default: the environment's ``XLA_FLAGS``) ask XLA:CPU to hoist
     every loop of the engine (a threshold of at least ``HOISTING``'s)."""
-    found = _threshold(os.environ.get("XLA_FLAGS", "") if flags is None else flags)
+    found = _option(os.environ.get("XLA_FLAGS", "") if flags is None else flags, HOISTING[0])
     return found is not None and found.isdigit() and int(found) >= HOISTING[1]
 
 

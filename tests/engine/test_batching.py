@@ -22,7 +22,7 @@ from boundjax.engine.batching import (
     same_rows,
     sub_chunks,
     sub_rows_for,
-    with_hoisting,
+    with_backend_options,
 )
 from boundjax.engine.integrators import integrate, rk4_step_carried
 from boundjax.engine.pytree import replace
@@ -158,23 +158,27 @@ def test_sub_chunks_are_cache_sized_on_a_cpu_and_whole_on_an_accelerator():
     assert sub_chunks(3, sub_rows_for("float32", "gpu")) == (1, 16)  # whole SIMD widths
 
 
-def test_the_hoisting_joins_the_users_xla_flags_and_is_read_from_them():
+def test_the_backend_options_join_the_users_xla_flags_and_the_hoisting_is_read_from_them():
     key = "xla_cpu_small_while_loop_byte_threshold"
-    assert with_hoisting("") == f"--xla_backend_extra_options={key}=1000000000"
-    both = with_hoisting("--xla_force_host_platform_device_count=2 --xla_backend_extra_options=a=1")
+    folding = "-tail-folding-policy=prefer-fold-tail,-enable-masked-interleaved-mem-accesses=1"
+    assert with_backend_options("") == f"--xla_backend_extra_options={key}=1000000000,{folding}"
+    both = with_backend_options(
+        "--xla_force_host_platform_device_count=2 --xla_backend_extra_options=a=1"
+    )
     assert both.split() == [
         "--xla_force_host_platform_device_count=2",
-        f"--xla_backend_extra_options=a=1,{key}=1000000000",
+        f"--xla_backend_extra_options=a=1,{key}=1000000000,{folding}",
     ]
-    assert with_hoisting(f"--xla_backend_extra_options={key}=0") == (
-        f"--xla_backend_extra_options={key}=0"  # the user's own threshold is kept
+    mine = f"--xla_backend_extra_options={key}=0,-tail-folding-policy=dont-fold-tail"
+    assert with_backend_options(mine) == (  # the user's own settings are kept
+        f"{mine},-enable-masked-interleaved-mem-accesses=1"
     )
     count = "--xla_force_host_platform_device_count"
     assert host_flags(f"{count}=8 --a", 2).split()[:2] == ["--a", f"{count}=2"]  # replaced
     assert host_flags(f"{count}=8", None).split()[0] == f"{count}=8"  # kept
     assert host_flags("", 2, hoist=False) == f"{count}=2"
     assert hoisting(host_flags("", 2))
-    assert hoisting(with_hoisting("--xla_cpu_enable_fast_math=false"))
+    assert hoisting(with_backend_options("--xla_cpu_enable_fast_math=false"))
     assert not hoisting(f"--xla_backend_extra_options={key}=0")
     assert not hoisting(f"--xla_backend_extra_options={key}=65536")
     assert not hoisting("")
@@ -205,7 +209,7 @@ jax.config.update("jax_enable_x64", True)
 jnp.zeros(1).block_until_ready()  # the backend starts: XLA_FLAGS are read now
 from boundjax.engine import batching, examples
 from boundjax.engine.simulate import simulate_batch, stack
-os.environ["XLA_FLAGS"] = batching.with_hoisting("")
+os.environ["XLA_FLAGS"] = batching.with_backend_options("")
 logging.basicConfig()
 scn, sim = examples.example2(switching="tanh", n_steps=50, integrator="rk4")
 batch = stack([scn] * 3)
