@@ -143,7 +143,7 @@ def _rows(theta, obj, scn, *, sim, locations, kind, chunk, mesh, shared):
                 jac, (value, raw, div) = jax.vmap(grad, in_axes=(None, 0))(theta, rows)
             return value, raw, div, jac
 
-        if chunk >= mine[0].shape[0]:
+        if chunk == mine[0].shape[0]:
             return block(mine)
         return batching.map_chunks(block, mine, chunk)
 
@@ -221,16 +221,23 @@ class Problem:
         return batching.mesh()
 
     def static(self, kind: str) -> dict:
-        """The static arguments of the jitted entry points for ``kind``; forward mode runs
-        the scenarios in chunks of ``FORWARD_CHUNK``, reverse mode in chunks whose
-        residuals fit ``REVERSE_MEMORY_BYTES``."""
+        """The static arguments of the jitted entry points for ``kind``; J alone runs the
+        scenarios in the sweeps' sub-chunks (``batching.sub_rows_for``), forward mode in
+        chunks of ``FORWARD_CHUNK``, reverse mode in chunks whose residuals fit
+        ``REVERSE_MEMORY_BYTES``."""
         mesh = self.mesh
         n_local = self.real.shape[0] // mesh.size
-        chunk = min(n_local, FORWARD_CHUNK) if kind == "forward" else n_local
         if kind == "reverse":
             per_row = self.sim.n_steps * REVERSE_BYTES_PER_STEP
             per_row *= 2 if self.sim.dtype == "float64" else 1
             chunk = max(1, min(n_local, REVERSE_MEMORY_BYTES // per_row))
+        else:
+            cap = FORWARD_CHUNK if kind == "forward" else batching.sub_rows_for(self.sim.dtype)
+            chunk = min(n_local, cap)
+            if n_local >= batching.SIMD_ROWS:  # whole SIMD widths, as the sweeps' sub-chunks:
+                # a loop over other row counts is tail-folded, every iteration masked (J
+                # alone 1.3x slower at 500 rows a device)
+                chunk = batching.round_up(chunk, batching.SIMD_ROWS)
         static = {"sim": self.sim, "locations": self.locations, "kind": kind, "chunk": chunk}
         return {**static, "shared": self.shared}
 

@@ -133,6 +133,19 @@ def test_scenarios_in_chunks_give_the_gradient_of_all_at_once(monkeypatch):
         np.testing.assert_allclose(got.objective, want.objective, rtol=1e-12)
 
 
+def test_j_and_forward_mode_run_whole_simd_widths_of_scenarios():
+    """20 scenarios a device run as one chunk of 32 (padded, cut): the loops over the rows
+    are never tail-folded; below the SIMD width the rows are taken as they are."""
+    raw = copy.deepcopy(SPEC)
+    raw["sweep"]["samples"] = 20 * len(jax.devices())
+    prob = tune.problem(_spec(raw), tunecfg.parse(_spec(raw)))
+    assert prob.static("value")["chunk"] == 32 and prob.static("forward")["chunk"] == 32
+    raw["sweep"]["samples"] = 7
+    small = tune.problem(_spec(raw), tunecfg.parse(_spec(raw)))
+    n_local = small.real.shape[0] // len(jax.devices())
+    assert small.static("value")["chunk"] == n_local
+
+
 def test_non_finite_scenario_gradients_are_masked(prob):
     # e = 0 throughout: RMSE = 0 is finite, d sqrt(x)/dx at 0 is not
     prob = prob.unshared()  # the reference is the same in every row: batch it to edit row 1
