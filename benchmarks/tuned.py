@@ -13,6 +13,9 @@ by hand for a SIMD CPU:
   * sin/cos as the engine's range-reduced polynomials (one reduction for a sin/cos pair),
     tanh as a polynomial (|x| < 0.625) or 1 - 2 / (exp(2|x|) + 1) with a polynomial exp
     and an exact 2^n from selects: no libm call, so nothing breaks the vector loop;
+  * multiply-adds contracted into FMAs (``fastmath={"contract"}``, as XLA:CPU contracts
+    the engine's; nothing else of fast math: no reassociation, NaN and inf kept), 1.3x
+    the rate of the same kernel without them, in either dtype;
   * loop invariants hoisted (1/(mc + m), m/(mc + m), m l/(mc + m), 1/g_low), one division
     per RK4 stage, d(t + h/2) shared by stages 2 and 3, d(t + h) carried to the next step
     as its d(t), a reference that every row shares evaluated once per step (as the engine
@@ -88,6 +91,11 @@ def params(scn, dtype) -> dict:
     return p
 
 
+# Numba's options for every function of the kernel: NumPy's error model (no exception
+# checks in the vector loop) and multiply-adds contracted (the module doc).
+NJIT = {"error_model": "numpy", "fastmath": {"contract"}}
+
+
 @functools.cache
 def _horner(coefs: tuple):
     """A numba function evaluating the polynomial ``coefs`` (highest degree first) at z."""
@@ -97,7 +105,7 @@ def _horner(coefs: tuple):
     src = "def h(z):\n    p = C0\n" + body
     env = {f"C{i}": c for i, c in enumerate(coefs)}
     exec(src + "    return p\n", env)
-    return numba.njit(inline="always", error_model="numpy")(env["h"])
+    return numba.njit(inline="always", **NJIT)(env["h"])
 
 
 @functools.cache
@@ -122,7 +130,7 @@ def _math(dtype: str):
         tp, tq = _horner(tuple(map(F, TANH64_P))), _horner(tuple(map(F, TANH64_Q)))
     else:
         e32, t32 = _horner(tuple(map(F, EXP32))), _horner(tuple(map(F, TANH32)))
-    jit = numba.njit(inline="always", error_model="numpy")
+    jit = numba.njit(inline="always", **NJIT)
 
     @jit
     def sincos(x):
@@ -189,7 +197,7 @@ def _lane_step(dtype: str):
     sincos, tanh = _math(dtype)
     F = np.dtype(dtype).type
     zero, one, two, six, four_thirds = F(0), F(1), F(2), F(6), F(4.0 / 3.0)
-    jit = numba.njit(inline="always", error_model="numpy")
+    jit = numba.njit(inline="always", **NJIT)
 
     @jit
     def slope(th, om, v, l, a, m_mt, ml_mt, imt):  # noqa: E741  (the paper's l)
@@ -262,7 +270,7 @@ def _accountant(dtype: str):
     F = np.dtype(dtype).type
     zero, one = F(0), F(1)
 
-    @numba.njit(inline="always", error_model="numpy")
+    @numba.njit(inline="always", **NJIT)
     def account(acc, j, t, Ts, e, u, f, g_lo, g_hi, d, x2, xd1, xd2, Q, th_n, om_n):
         live = acc[A.diverged, j] == zero
         w = one if live else zero
@@ -319,7 +327,7 @@ def _kernel(dtype: str, shared_reference: bool):
     step, reference, dist = _lane_step(dtype)
     init = np.array([ACC_INIT.get(k, 0.0) for k in ACC], dtype)
 
-    @numba.njit(parallel=True, error_model="numpy")
+    @numba.njit(parallel=True, **NJIT)
     def kernel(P, n_steps, acc_out):
         for chunk in numba.prange(P.shape[1] // Wn):
             lo = chunk * Wn
