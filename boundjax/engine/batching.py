@@ -66,8 +66,10 @@ HOISTING = ("xla_cpu_small_while_loop_byte_threshold", 10**9)
 # pair (``engine.pairs``; |f| from (f, g)) needs a scalar epilogue, and 16 of a
 # sub-chunk's 256 float32 rows ran scalar there: 3 700 of the 19 200 instructions of a
 # step (the compiled object code, counted). Reference workload, 32 768 rows x 500 steps,
-# medians of ten calls, alternating processes: float32 2.08-2.28e8 trajectory-steps/s
-# against 1.99-2.07e8, float64 0.99-1.05e8 against 0.98-1.05e8.
+# medians of ten calls, eight rounds of alternating processes: float32 2.06-2.28e8
+# trajectory-steps/s against 1.87-2.07e8 in seven, 1.90e8 against 1.99e8 in one; float64
+# 0.99-1.04e8 against 0.97-1.05e8. A loop over a row count that is not a whole number of
+# vectors is masked in every iteration instead (README, "LLVM's tail folding").
 TAIL_FOLDING = (
     ("-tail-folding-policy", "prefer-fold-tail"),
     ("-enable-masked-interleaved-mem-accesses", "1"),

@@ -64,10 +64,11 @@ from boundjax.engine.simulate import Sim, check_dtype, rollout
 logger = logging.getLogger("boundjax.tune")
 
 # Measured (``benchmark`` in ``boundjax tune sweeps/tune_example2.toml``; cart-pole, RK4,
-# 1000 scenarios x 2000 steps, float32, 2 CPU devices): J with a forward-mode gradient costs
-# 1.75-1.80 forward passes for P = 1 and 2.90-3.00 for P = 3, no residuals; with a
-# reverse-mode one 29-32 forward passes (the job does not checkpoint the scan body) and
-# 233-252 MB of residuals. Forward mode therefore wins for a handful of parameters.
+# 1000 scenarios x 2000 steps, float32, 2 CPU devices; ``benchmarks/gradient.py``): J with a
+# forward-mode gradient costs 1.65-1.87 forward passes for P = 1 and 2.47-2.92 for P = 3,
+# no residuals; with a reverse-mode one 29-36 forward passes (the job does not checkpoint
+# the scan body) and 233-252 MB of residuals. Forward mode therefore wins for a handful of
+# parameters.
 FORWARD_MAX_PARAMS = 6
 # Scenarios per device vectorized at once in forward mode, so that the tangents' ``[P,
 # chunk]`` arrays stay small (same case, 3 parameters, J and its gradient, best of 15
