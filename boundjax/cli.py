@@ -18,11 +18,11 @@ log = logging.getLogger("boundjax")
 
 
 def _configure(x64: bool, devices: int | None = None, cache: bool = True) -> None:
-    """64-bit JAX on or off; ``devices`` CPU devices and XLA:CPU's loop hoisting
-    (``engine.batching.with_backend_options``; both before JAX starts its backend); the
-    persistent compilation cache in $XDG_CACHE_HOME/boundjax/jax (default ~/.cache), so a
-    fresh process reuses the executables of earlier runs (off: ``cache=False``, i.e.
-    ``--no-cache``, or BOUNDJAX_NO_CACHE=1)."""
+    """64-bit JAX on or off; ``devices`` CPU devices, XLA:CPU's loop hoisting and LLVM's
+    tail folding (``engine.batching.with_backend_options``; all before JAX starts its
+    backend); the persistent compilation cache in $XDG_CACHE_HOME/boundjax/jax (default
+    ~/.cache), so a fresh process reuses the executables of earlier runs (off:
+    ``cache=False``, i.e. ``--no-cache``, or BOUNDJAX_NO_CACHE=1)."""
     from boundjax.engine import batching  # imports jax, does not start its backend
 
     flags = os.environ.get("XLA_FLAGS", "")

@@ -4,8 +4,8 @@ import os
 
 from boundjax.engine import batching  # imports jax, does not start its backend
 
-# XLA:CPU's loop hoisting and tail folding, as the CLI sets them: the tests check the code that
-# users run
+# XLA:CPU's loop hoisting and LLVM's tail folding, as the CLI sets them: the tests check
+# the code that users run
 os.environ["XLA_FLAGS"] = batching.with_backend_options(os.environ.get("XLA_FLAGS", ""))
 
 import jax  # noqa: E402

@@ -29,6 +29,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata
 import logging
 import os
 import re
@@ -69,14 +70,26 @@ HOISTING = ("xla_cpu_small_while_loop_byte_threshold", 10**9)
 # medians of ten calls, eight rounds of alternating processes: float32 2.06-2.28e8
 # trajectory-steps/s against 1.87-2.07e8 in seven, 1.90e8 against 1.99e8 in one; float64
 # 0.99-1.04e8 against 0.97-1.05e8. A loop over a row count that is not a whole number of
-# vectors is masked in every iteration instead (README, "LLVM's tail folding").
-TAIL_FOLDING = (
-    ("-tail-folding-policy", "prefer-fold-tail"),
-    ("-enable-masked-interleaved-mem-accesses", "1"),
-)
-BACKEND_OPTIONS = (HOISTING, *TAIL_FOLDING)  # what ``with_backend_options`` adds
+# vectors is masked in every iteration instead (README, "LLVM's tail folding"). LLVM exits
+# the process on an option it does not know, and jaxlib 0.10.1's LLVM renamed the policy
+# (``tail_folding``; both names checked in the jaxlib binaries, the old one on 0.10.0).
+MASKED_INTERLEAVE = ("-enable-masked-interleaved-mem-accesses", "1")
+FOLD_TAIL = ("-tail-folding-policy", "prefer-fold-tail")  # jaxlib >= 0.10.1
+FOLD_TAIL_BEFORE = ("-prefer-predicate-over-epilogue", "predicate-else-scalar-epilogue")
 SMALL_CALL = "xla_cpu_small_call"  # the attribute of a hoisted loop in the compiled HLO
 REGION_ANALYSIS = "xla_cpu_copy_insertion_use_region_analysis"
+
+
+def tail_folding(jaxlib: str | None = None) -> tuple:
+    """The tail folding's two LLVM options, named as the LLVM of ``jaxlib`` (a version;
+    default: the installed one) names them."""
+    if jaxlib is None:
+        try:
+            jaxlib = importlib.metadata.version("jaxlib")
+        except importlib.metadata.PackageNotFoundError:
+            jaxlib = "0"
+    parts = tuple(int(p) for p in re.findall(r"\d+", jaxlib)[:3])
+    return (FOLD_TAIL if parts >= (0, 10, 1) else FOLD_TAIL_BEFORE, MASKED_INTERLEAVE)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,16 +121,16 @@ def _option(flags: str, key: str) -> str | None:
 
 
 def with_backend_options(flags: str) -> str:
-    """The ``XLA_FLAGS`` value ``flags`` with ``BACKEND_OPTIONS`` (the loop hoisting and
-    the tail folding) among its backend options; one set there already keeps the user's
-    value."""
+    """The ``XLA_FLAGS`` value ``flags`` with the loop hoisting (``HOISTING``) and the
+    tail folding (``tail_folding()``) among its backend options; one set there already
+    keeps the user's value."""
     parts = flags.split()
     extra = [i for i, p in enumerate(parts) if p.startswith("--xla_backend_extra_options=")]
     if not extra:  # XLA keeps the last of repeated flags: options join that one
         parts.append("--xla_backend_extra_options=")
         extra = [len(parts) - 1]
     last = parts[extra[-1]]
-    for key, value in BACKEND_OPTIONS:
+    for key, value in (HOISTING, *tail_folding()):
         if _option(last, key) is None:
             last += f"{'' if last.endswith('=') else ','}{key}={value}"
     parts[extra[-1]] = last

@@ -235,9 +235,10 @@ class Problem:
         else:
             cap = FORWARD_CHUNK if kind == "forward" else batching.sub_rows_for(self.sim.dtype)
             chunk = min(n_local, cap)
-            if n_local >= batching.SIMD_ROWS:  # whole SIMD widths, as the sweeps' sub-chunks:
-                # a loop over other row counts is tail-folded, every iteration masked (J
-                # alone 1.3x slower at 500 rows a device)
+            # Whole SIMD widths, as the sweeps' sub-chunks: a loop over another row count
+            # is tail-folded, every iteration masked (J alone 1.3x slower at 500 rows a
+            # device). Below one width the rows are taken as they are.
+            if n_local >= batching.SIMD_ROWS:
                 chunk = batching.round_up(chunk, batching.SIMD_ROWS)
         static = {"sim": self.sim, "locations": self.locations, "kind": kind, "chunk": chunk}
         return {**static, "shared": self.shared}

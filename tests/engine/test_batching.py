@@ -13,6 +13,7 @@ from boundjax.engine import examples
 from boundjax.engine.afc import AFC
 from boundjax.engine.batching import (
     HOISTED,
+    MASKED_INTERLEAVE,
     REGION_ANALYSIS,
     BatchRunner,
     constant_leaves,
@@ -22,6 +23,7 @@ from boundjax.engine.batching import (
     same_rows,
     sub_chunks,
     sub_rows_for,
+    tail_folding,
     with_backend_options,
 )
 from boundjax.engine.integrators import integrate, rk4_step_carried
@@ -182,6 +184,16 @@ def test_the_backend_options_join_the_users_xla_flags_and_the_hoisting_is_read_f
     assert not hoisting(f"--xla_backend_extra_options={key}=0")
     assert not hoisting(f"--xla_backend_extra_options={key}=65536")
     assert not hoisting("")
+
+
+def test_the_tail_folding_is_named_as_the_installed_jaxlibs_llvm_names_it():
+    """LLVM exits the process on an option it does not know: jaxlib 0.10.1 renamed the
+    policy (both names found in the jaxlib binaries)."""
+    new, old = "-tail-folding-policy", "-prefer-predicate-over-epilogue"
+    assert [key for key, _ in tail_folding("0.10.2")] == [new, MASKED_INTERLEAVE[0]]
+    assert tail_folding("0.10.1")[0][0] == new
+    assert tail_folding("0.10.0")[0][0] == old and tail_folding("0.4.36")[0][0] == old
+    assert tail_folding("0.11.0rc1")[0][0] == new
 
 
 def test_the_suite_runs_the_loops_hoisted_and_without_region_analysis():
