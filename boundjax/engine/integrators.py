@@ -21,8 +21,9 @@ A caller that wants to see what the plant sees at every stage passes ``observed`
 pytree of running maxima (start from -inf, or from what the caller saw at t0); ``rhs``
 then returns ``(z', obs)`` and the step returns ``(z_next, elementwise max of observed
 and every stage's obs)`` (negate a value to track its minimum; a complex leaf is a pair of
-maxima, ``engine.pairs``). The rollout's assumption flags use it: a bound must hold where
-the integrator evaluates the plant, not only at the samples.
+maxima, ``engine.pairs``; ``maximum`` replaces the leafwise maximum, as the rollout's
+magnitudes do). The rollout's assumption flags use it: a bound must hold where the
+integrator evaluates the plant, not only at the samples.
 """
 
 from __future__ import annotations
@@ -43,23 +44,23 @@ def _axpy(z, h, dz):
     return jax.tree.map(lambda a, b: a + h * b, z, dz)
 
 
-def _maximum(seen, obs):
+def _maximum(seen, obs, maximum):
     with jax.named_scope("observed"):
-        return jax.tree.map(pairs.maximum, seen, obs)
+        return jax.tree.map(pairs.maximum, seen, obs) if maximum is None else maximum(seen, obs)
 
 
-def euler_step(rhs, z, t, h, k1=None, observed=None):
+def euler_step(rhs, z, t, h, k1=None, observed=None, maximum=None):
     """Forward Euler: first order. ``k1``: ``rhs(z, t)`` if the caller has it."""
     if k1 is None:
         k1 = rhs(z, t)
         if observed is not None:
             k1, obs = k1
-            observed = _maximum(observed, obs)
+            observed = _maximum(observed, obs, maximum)
     z1 = _axpy(z, h, k1)
     return z1 if observed is None else (z1, observed)
 
 
-def rk4_step(rhs, z, t, h, k1=None, observed=None):
+def rk4_step(rhs, z, t, h, k1=None, observed=None, maximum=None):
     """Classical Runge-Kutta, fourth order. ``k1``: ``rhs(z, t)`` if the caller has it.
 
     The stages run as a ``lax.scan`` over (a_i, b_i): stage i takes the slope at
@@ -78,7 +79,7 @@ def rk4_step(rhs, z, t, h, k1=None, observed=None):
         k = rhs(_axpy(z, ah, k_prev), t + ah)
         if seen is not None:
             k, obs = k
-            seen = _maximum(seen, obs)
+            seen = _maximum(seen, obs, maximum)
         return (k, jax.tree.map(lambda s, ki: s + ab_i[1] * ki, acc, k), seen), None
 
     (_, incr, seen), _ = jax.lax.scan(stage, (*carry0, observed), ab)
@@ -86,7 +87,7 @@ def rk4_step(rhs, z, t, h, k1=None, observed=None):
     return z1 if observed is None else (z1, seen)
 
 
-def rk4_step_carried(slope, prepare, z, t, h, k1, inputs, observed=None):
+def rk4_step_carried(slope, prepare, z, t, h, k1, inputs, observed=None, maximum=None):
     """RK4 whose stages share the plant's costly values through the stage loop's carry.
 
     ``prepare(z, t) -> p`` evaluates what every slope at (z, t) needs (the rollout: f and
@@ -104,6 +105,8 @@ def rk4_step_carried(slope, prepare, z, t, h, k1, inputs, observed=None):
         inputs: ``(w_half, w_end)``, the time signal at t + h/2 (stages 2 and 3) and at
             t + h (stage 4); each stage selects its own, nothing is stacked per step.
         observed: running maxima of ``slope``'s obs, or None.
+        maximum: ``maximum(seen, obs)`` of two such pytrees (default: ``pairs.maximum``
+            leaf by leaf).
 
     Returns:
         ``(z1, seen, p1)``: the state at t + h, the maxima (None without ``observed``)
@@ -123,7 +126,7 @@ def rk4_step_carried(slope, prepare, z, t, h, k1, inputs, observed=None):
         k = slope(zi, pi, jax.tree.map(lambda e, m: jnp.where(last_i, e, m), w_end, w_half))
         if seen is not None:
             k, obs = k
-            seen = _maximum(seen, obs)
+            seen = _maximum(seen, obs, maximum)
         acc = jax.tree.map(lambda s, ki: s + b_i * ki, acc, k)
         ah = a_i * h
         end = _axpy(z, h, jax.tree.map(lambda s: s / 6, acc))
@@ -134,7 +137,7 @@ def rk4_step_carried(slope, prepare, z, t, h, k1, inputs, observed=None):
     return z1, seen, p1
 
 
-def integrate(rhs, z, t0, h, n: int, method: str, k1=None, observed=None):
+def integrate(rhs, z, t0, h, n: int, method: str, k1=None, observed=None, maximum=None):
     """``n`` steps of size ``h`` from ``t0`` (``n`` and ``method`` are structure).
 
     Args:
@@ -143,15 +146,21 @@ def integrate(rhs, z, t0, h, n: int, method: str, k1=None, observed=None):
         t0, h: scalar start time and step.
         k1: ``rhs(z, t0)`` when the caller already has it (not evaluated again).
         observed: running maxima of what ``rhs`` observes (see the module doc), or None.
+        maximum: ``maximum(observed, obs)`` of two such pytrees (default: ``pairs.maximum``
+            leaf by leaf; the rollout's magnitudes take ``pairs.magnitude_maximum``).
 
     Returns:
         The state after ``n`` steps, same structure as ``z``; with ``observed``, the pair
         ``(state, maxima over every stage evaluated)``.
     """
     step = {"euler": euler_step, "rk4": rk4_step}[method]
-    out = step(rhs, z, t0, h, k1, observed)
+    out = step(rhs, z, t0, h, k1, observed, maximum)
     if n == 1:
         return out
     if observed is None:
         return jax.lax.fori_loop(1, n, lambda i, zi: step(rhs, zi, t0 + i * h, h), out)
-    return jax.lax.fori_loop(1, n, lambda i, c: step(rhs, c[0], t0 + i * h, h, None, c[1]), out)
+
+    def next_step(i, c):
+        return step(rhs, c[0], t0 + i * h, h, None, c[1], maximum)
+
+    return jax.lax.fori_loop(1, n, next_step, out)

@@ -131,9 +131,20 @@ def seen(xs, f, g, diverged):
     return jnp.where(diverged, none, f_x2), jnp.where(diverged, none, g_g)
 
 
+def seen_maximum(old, new) -> tuple:
+    """The running maxima of two ``seen`` tuples ``(f_x2, g)``: (|f|, |x2|) are
+    magnitudes (``pairs.magnitude_maximum``), (-g, g) signed (``pairs.maximum``)."""
+    return pairs.magnitude_maximum(old[0], new[0]), pairs.maximum(old[1], new[1])
+
+
+def seen_and_d_maximum(old, new) -> tuple:
+    """``seen_maximum`` of ``(seen, |d|)`` tuples, for integrators that evaluate d too."""
+    return seen_maximum(old[0], new[0]), pairs.magnitude_maximum(old[1], new[1])
+
+
 def seen_so_far(acc: Accumulator, seen_now) -> tuple:
     """The running maxima ``(f_x2, g)`` of ``acc`` and the pairs of ``seen``."""
-    return pairs.maximum(acc.f_x2, seen_now[0]), pairs.maximum(acc.g, seen_now[1])
+    return seen_maximum((acc.f_x2, acc.g), seen_now)
 
 
 def update(acc: Accumulator, *, t, Ts, e, u, seen, d_abs, xd1, xd2, band, transient):
@@ -151,6 +162,9 @@ def update(acc: Accumulator, *, t, Ts, e, u, seen, d_abs, xd1, xd2, band, transi
 
     def mx(old, new):
         return jnp.where(live, jnp.maximum(old, new), old)
+
+    def mx_abs(old, new):  # of magnitudes
+        return jnp.where(live, pairs.magnitude_maximum(old, new), old)
 
     def mn(old, new):
         return jnp.where(live, jnp.minimum(old, new), old)
@@ -173,14 +187,14 @@ def update(acc: Accumulator, *, t, Ts, e, u, seen, d_abs, xd1, xd2, band, transi
         u_prev=jnp.where(counted, u, acc.u_prev),
         tv_u=acc.tv_u + du,
         sign_changes=acc.sign_changes + (chatter & (u * acc.u_prev < 0)).astype(acc.n.dtype),
-        peak_u=mx(acc.peak_u, jnp.abs(u)),
+        peak_u=mx_abs(acc.peak_u, jnp.abs(u)),
         energy=add(acc.energy, u * u * Ts),
         diverged=acc.diverged,
         f_x2=seen[0],
         g=seen[1],
-        max_abs_d=mx(acc.max_abs_d, d_abs),
-        max_abs_xd1=mx(acc.max_abs_xd1, jnp.abs(xd1)),
-        max_abs_xd2=mx(acc.max_abs_xd2, jnp.abs(xd2)),
+        max_abs_d=mx_abs(acc.max_abs_d, d_abs),
+        max_abs_xd1=mx_abs(acc.max_abs_xd1, jnp.abs(xd1)),
+        max_abs_xd2=mx_abs(acc.max_abs_xd2, jnp.abs(xd2)),
     )
 
 

@@ -41,3 +41,30 @@ def maximum(x, y):
     if not jnp.iscomplexobj(x):
         return jnp.maximum(x, y)
     return pack(jnp.maximum(x.real, y.real), jnp.maximum(x.imag, y.imag))
+
+
+def magnitude_maximum(x, y):
+    """``maximum`` of magnitudes: values that are >= +0 (``|v|``, which clears the sign of
+    a NaN too) or -inf ("nothing seen"), as one integer maximum of their bits. The result
+    is ``maximum``'s: such a float's bits order as its value, -inf's (the sign bit set)
+    lie below every other's and a positive NaN's above +inf's, so NaN propagates. Where
+    jnp.maximum costs LLVM four instructions (a max, a NaN compare, a masked move, a sign
+    fix-up), this is one (reference workload: 1.10-1.19x the trajectory-steps per second
+    in float32, 1.05-1.10x in float64; README, "Performance")."""
+    if jnp.iscomplexobj(x):
+        return pack(magnitude_maximum(x.real, y.real), magnitude_maximum(x.imag, y.imag))
+    return _bits_maximum(x, y)
+
+
+@jax.custom_jvp
+def _bits_maximum(x, y):
+    bits = jnp.dtype(f"int{jnp.dtype(x.dtype).itemsize * 8}")
+    as_int = lambda v: jax.lax.bitcast_convert_type(v, bits)  # noqa: E731
+    return jax.lax.bitcast_convert_type(jnp.maximum(as_int(x), as_int(y)), x.dtype)
+
+
+@_bits_maximum.defjvp
+def _bits_maximum_jvp(primals, tangents):
+    # jnp.maximum's derivative (the larger operand's tangent, the mean at a tie): the tuning
+    # job differentiates the peak |u|, which the bits alone would give a zero tangent
+    return _bits_maximum(*primals), jax.jvp(jnp.maximum, primals, tangents)[1]

@@ -3,11 +3,12 @@
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from boundjax.engine import examples, gains
+from boundjax.engine import examples, gains, pairs
 from boundjax.engine.controllers import BoundController, Tanh
 from boundjax.engine.plants import AffinePlant
 from boundjax.engine.pytree import replace
@@ -120,3 +121,36 @@ def test_the_plant_extremes_stop_at_divergence(integrator, flags):
     assert float(m.max_abs_f) == pytest.approx(1e3 * t_last, rel=1e-12)
     assert float(m.max_g) == pytest.approx(1.0 + 10.0 * t_last, rel=1e-12)
     assert float(m.min_g) == 1.0 and float(m.max_abs_x2) == 0.0
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_magnitude_maximum_is_the_ieee_maximum_of_magnitudes_and_minus_inf(dtype):
+    """NumPy's maximum bit for bit: NaN where either is NaN (of either sign, through |v|),
+    -inf below everything, subnormals in order (XLA:CPU's own float maximum takes them for
+    zero: its only difference from jnp.maximum); a pair part by part; and jnp.maximum's
+    derivative (the tuning job differentiates the peak |u|)."""
+    rng = np.random.default_rng(0)
+    tiny = np.finfo(dtype).smallest_subnormal
+    special = [0.0, tiny, 2 * tiny, 1.0, np.inf, -np.inf, np.nan, -np.nan]
+    raw = np.concatenate([special, rng.standard_normal(24) * 10.0 ** rng.integers(-30, 30, 24)])
+    v = np.where(np.isneginf(raw), -np.inf, np.abs(raw)).astype(dtype)  # magnitudes, or -inf
+    a, b = np.meshgrid(v, v)
+    want = np.maximum(a, b)
+    got = np.asarray(pairs.magnitude_maximum(jnp.asarray(a), jnp.asarray(b)))
+    bits = f"int{8 * a.dtype.itemsize}"
+    nan = np.isnan(want)
+    np.testing.assert_array_equal(np.isnan(got), nan)
+    np.testing.assert_array_equal(got.view(bits)[~nan], want.view(bits)[~nan])
+    normal = (np.abs(a) != tiny) & (np.abs(a) != 2 * tiny) & (b != tiny) & (b != 2 * tiny)
+    xla = np.asarray(jnp.maximum(jnp.asarray(a), jnp.asarray(b)))
+    np.testing.assert_array_equal(got[normal & ~nan], xla[normal & ~nan])
+    z = pairs.magnitude_maximum(pairs.pack(jnp.asarray(a), jnp.asarray(b)), pairs.pack(b, a))
+    re, im = (np.asarray(p) for p in pairs.unpack(z))
+    np.testing.assert_array_equal(re.view(bits)[~nan], want.view(bits)[~nan])
+    np.testing.assert_array_equal(im.view(bits)[~nan], want.view(bits)[~nan])
+    x, y = jnp.asarray(v[:6]), jnp.asarray(v[[1, 1, 3, 0, 5, 3]])  # a tie, -inf, inf
+    tx, ty = jnp.arange(1.0, 7.0, dtype=dtype), -jnp.arange(1.0, 7.0, dtype=dtype)
+    np.testing.assert_array_equal(
+        jax.jvp(pairs.magnitude_maximum, (x, y), (tx, ty))[1],
+        jax.jvp(jnp.maximum, (x, y), (tx, ty))[1],
+    )
