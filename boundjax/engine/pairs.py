@@ -11,7 +11,8 @@ parts of a complex array. The arithmetic on each part is the real one, bit for b
 RK4 stages: 1.2-1.4x the trajectory-steps per second of four real running maxima. Not
 everywhere: the whole metric accumulator as ten pairs made sweeps 5-25 % faster (0-5 %
 once RK4's stages carried f and g) but the tuning job's forward-mode gradient 1.3-1.7x
-slower, so only its plant extremes, which the stage loop carries, are pairs.
+slower, so only its plant extremes, which the stage loop carries, are pairs. The maxima
+of magnitudes, paired or not, take ``magnitude_maximum``: one integer maximum of the bits.
 
 Example:
     >>> import jax.numpy as jnp
@@ -49,8 +50,9 @@ def magnitude_maximum(x, y):
     is ``maximum``'s: such a float's bits order as its value, -inf's (the sign bit set)
     lie below every other's and a positive NaN's above +inf's, so NaN propagates. Where
     jnp.maximum costs LLVM four instructions (a max, a NaN compare, a masked move, a sign
-    fix-up), this is one (reference workload: 1.10-1.19x the trajectory-steps per second
-    in float32, 1.05-1.10x in float64; README, "Performance")."""
+    fix-up), this is one (reference workload: 1.03-1.07x the trajectory-steps per second
+    in float32, 1.05x in float64; README, "Performance"). It orders subnormals, which
+    XLA:CPU's float maximum takes for zero."""
     if jnp.iscomplexobj(x):
         return pack(magnitude_maximum(x.real, y.real), magnitude_maximum(x.imag, y.imag))
     return _bits_maximum(x, y)

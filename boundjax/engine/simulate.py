@@ -294,11 +294,11 @@ def _advance(sim, scn, xs, c, t, ahead: Ahead, acc):
         seen = M.seen_so_far(acc, M.seen(xs, f, g, diverged))
         d_abs = jnp.abs(d)
     observed = (seen, d_abs) if observe else None  # for integrators that evaluate d too
-    maxima = M.seen_and_d_maximum
+    observing = {"observed": observed, "maximum": M.seen_and_d_maximum}
     if sim.mode == "continuous":
         u = ctrl.control(c, y, ref, t)
         rhs = _rhs_continuous(scn, diverged, observe)
-        out = integrate(rhs, (xs, c), t, h, *_steps(sim), observed=observed, maximum=maxima)
+        out = integrate(rhs, (xs, c), t, h, *_steps(sim), **observing)
         (xs_next, c_next), (seen, d_abs) = out if observe else (out, (seen, d_abs))
         return u, xs_next, c_next, seen, d_abs, None
     with jax.named_scope("control"):
@@ -306,21 +306,14 @@ def _advance(sim, scn, xs, c, t, ahead: Ahead, acc):
     k1 = _rate(scn.plant, xs, f, g, u + d)  # the first stage, from the shared f, g, d
     if d_end is None:
         rhs = _rhs_held(scn, u, diverged, observe)
-        out = integrate(rhs, xs, t, h, *_steps(sim), k1=k1, observed=observed, maximum=maxima)
+        out = integrate(rhs, xs, t, h, *_steps(sim), k1=k1, **observing)
         xs_next, (seen, d_abs) = out if observe else (out, (seen, d_abs))
         return u, xs_next, c_next, seen, d_abs, None
     slope = _slope_held(scn, u, diverged, observe)
     xs_next, stages, fg_next = rk4_step_carried(  # d is known: only seen is observed
-        slope,
-        _prepare(scn),
-        xs,
-        t,
-        h,
-        k1,
-        (d_half, d_end),
-        seen if observe else None,
-        M.seen_maximum,
-    )
+        slope, _prepare(scn), xs, t, h, k1, (d_half, d_end),
+        observed=seen if observe else None, maximum=M.seen_maximum,
+    )  # fmt: skip
     if observe:  # |d| over the sample and its later stage times
         with jax.named_scope("observed"):
             d_abs = pairs.magnitude_maximum(d_abs, jnp.abs(d_half))
