@@ -14,8 +14,8 @@ by hand for a SIMD CPU:
     tanh as a polynomial (|x| < 0.625) or 1 - 2 / (exp(2|x|) + 1) with a polynomial exp
     and an exact 2^n from selects: no libm call, so nothing breaks the vector loop;
   * multiply-adds contracted into FMAs (``fastmath={"contract"}``, as XLA:CPU contracts
-    the engine's; nothing else of fast math: no reassociation, NaN and inf kept), 1.3x
-    the rate of the same kernel without them, in either dtype;
+    the engine's; nothing else of fast math: no reassociation, NaN and inf kept): 1.29x
+    the rate of the same kernel without them in float32, 1.41x in float64;
   * loop invariants hoisted (1/(mc + m), m/(mc + m), m l/(mc + m), 1/g_low), one division
     per RK4 stage, d(t + h/2) shared by stages 2 and 3, d(t + h) carried to the next step
     as its d(t), a reference that every row shares evaluated once per step (as the engine
