@@ -234,12 +234,12 @@ class Problem:
             chunk = max(1, min(n_local, REVERSE_MEMORY_BYTES // per_row))
         else:
             cap = FORWARD_CHUNK if kind == "forward" else batching.sub_rows_for(self.sim.dtype)
+            # Equal chunks of whole SIMD widths, as the sweeps' sub-chunks: a loop over
+            # another row count is tail-folded, every iteration masked (J alone 1.3x
+            # slower at 500 rows a device). Below one width the rows are taken as they are.
             chunk = min(n_local, cap)
-            # Whole SIMD widths, as the sweeps' sub-chunks: a loop over another row count
-            # is tail-folded, every iteration masked (J alone 1.3x slower at 500 rows a
-            # device). Below one width the rows are taken as they are.
             if n_local >= batching.SIMD_ROWS:
-                chunk = batching.round_up(chunk, batching.SIMD_ROWS)
+                chunk = batching.sub_chunks(n_local, cap)[1]
         static = {"sim": self.sim, "locations": self.locations, "kind": kind, "chunk": chunk}
         return {**static, "shared": self.shared}
 

@@ -134,12 +134,15 @@ def test_scenarios_in_chunks_give_the_gradient_of_all_at_once(monkeypatch):
 
 
 def test_j_and_forward_mode_run_whole_simd_widths_of_scenarios():
-    """20 scenarios a device run as one chunk of 32 (padded, cut): the loops over the rows
-    are never tail-folded; below the SIMD width the rows are taken as they are."""
+    """20 scenarios a device run as one chunk of 32 (padded, cut), 300 as three of 112: the
+    loops over the rows are never tail-folded; below the SIMD width the rows are taken as
+    they are."""
     raw = copy.deepcopy(SPEC)
     raw["sweep"]["samples"] = 20 * len(jax.devices())
     prob = tune.problem(_spec(raw), tunecfg.parse(_spec(raw)))
     assert prob.static("value")["chunk"] == 32 and prob.static("forward")["chunk"] == 32
+    raw["sweep"]["samples"] = 300 * len(jax.devices())  # 3 x 112, not 128 + 128 + 44
+    assert tune.problem(_spec(raw), tunecfg.parse(_spec(raw))).static("forward")["chunk"] == 112
     raw["sweep"]["samples"] = 7
     small = tune.problem(_spec(raw), tunecfg.parse(_spec(raw)))
     n_local = small.real.shape[0] // len(jax.devices())
