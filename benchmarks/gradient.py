@@ -8,8 +8,8 @@ over the scenarios), J with its forward-mode gradient and J with its reverse-mod
 each compiled once; the best run of ``--repeats`` rounds (J and forward mode three calls
 in a row in each, reverse mode one), the cost in forward passes (best run over J's best
 run), XLA's temporaries and the compile time. The process is configured as
-``boundjax tune`` configures it (its devices, the loop hoisting, 64-bit JAX only for a
-float64 spec), without the rest of the job (tuning, landscape, baselines).
+``boundjax tune`` configures it (its devices, the loop hoisting, no multi-output fusion,
+64-bit JAX only for a float64 spec), without the rest of the job (tuning, landscape, baselines).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def main() -> None:
     from boundjax.config import sweep as specmod  # imports jax, does not start its backend
 
     spec = specmod.load(args.spec, extra=("tune",))
-    W.setup_jax(args.devices or os.cpu_count(), x64=spec.sim.dtype == "float64")
+    W.setup_jax(args.devices or os.cpu_count(), x64=spec.sim.dtype == "float64", fusion=False)
     from boundjax.config import tune as tunecfg
     from boundjax.jobs import tune
 

@@ -43,15 +43,19 @@ METRICS = ("mae", "rmse", "max_abs_e")  # compared numerically; `diverged` compa
 CONTROLLER = "proposal"
 
 
-def setup_jax(devices: int | None = None, x64: bool = True, hoist: bool | None = None) -> None:
-    """Host-device count and XLA:CPU's loop hoisting, as the CLI sets them (both must
-    precede JAX's backend start; ``hoist`` None: unless ``BOUNDJAX_NO_HOISTING=1``, which
-    leaves it out for comparisons), and 64-bit mode."""
+def setup_jax(
+    devices: int | None = None, x64: bool = True, hoist: bool | None = None, fusion: bool = True
+) -> None:
+    """Host-device count, XLA:CPU's loop hoisting and (``fusion``) multi-output fusion, as
+    the CLI sets them (all must precede JAX's backend start; ``hoist`` None: unless
+    ``BOUNDJAX_NO_HOISTING=1``, which leaves it out for comparisons), and 64-bit mode."""
     from boundjax.engine import batching  # imports jax, does not start its backend
 
     if hoist is None:
         hoist = os.environ.get("BOUNDJAX_NO_HOISTING", "0") in ("", "0")
-    os.environ["XLA_FLAGS"] = batching.host_flags(os.environ.get("XLA_FLAGS", ""), devices, hoist)
+    os.environ["XLA_FLAGS"] = batching.host_flags(
+        os.environ.get("XLA_FLAGS", ""), devices, hoist, fusion
+    )
     import jax
 
     if x64:

@@ -17,10 +17,13 @@ from pathlib import Path
 log = logging.getLogger("boundjax")
 
 
-def _configure(x64: bool, devices: int | None = None, cache: bool = True) -> None:
-    """64-bit JAX on or off; ``devices`` CPU devices, XLA:CPU's loop hoisting and LLVM's
-    tail folding (``engine.batching.with_backend_options``; all before JAX starts its
-    backend); the persistent compilation cache in $XDG_CACHE_HOME/boundjax/jax (default
+def _configure(
+    x64: bool, devices: int | None = None, cache: bool = True, fusion: bool = True
+) -> None:
+    """64-bit JAX on or off; ``devices`` CPU devices, XLA:CPU's loop hoisting, LLVM's
+    tail folding and, with ``fusion`` (off for the jobs that differentiate), the
+    multi-output fusion (``engine.batching.with_backend_options``; all before JAX starts
+    its backend); the persistent compilation cache in $XDG_CACHE_HOME/boundjax/jax (default
     ~/.cache), so a fresh process reuses the executables of earlier runs (off:
     ``cache=False``, i.e. ``--no-cache``, or BOUNDJAX_NO_CACHE=1)."""
     from boundjax.engine import batching  # imports jax, does not start its backend
@@ -28,7 +31,7 @@ def _configure(x64: bool, devices: int | None = None, cache: bool = True) -> Non
     flags = os.environ.get("XLA_FLAGS", "")
     if batching.DEVICE_COUNT in flags:  # the user's own count wins over --devices
         devices = None
-    os.environ["XLA_FLAGS"] = batching.host_flags(flags, devices)
+    os.environ["XLA_FLAGS"] = batching.host_flags(flags, devices, fusion=fusion)
     import jax
 
     jax.config.update("jax_enable_x64", x64)
@@ -194,11 +197,11 @@ def _reproduce(args) -> int:
     return 0
 
 
-def _load(args, extra: tuple = (), **overrides):
+def _load(args, extra: tuple = (), fusion: bool = True, **overrides):
     from boundjax.config import sweep as specmod
 
     spec = specmod.load(args.spec, extra=extra, **overrides)
-    _configure(spec.sim.dtype == "float64", args.devices, cache=not args.no_cache)
+    _configure(spec.sim.dtype == "float64", args.devices, not args.no_cache, fusion)
     return spec
 
 
@@ -254,7 +257,7 @@ def _roa(args) -> int:
 
 
 def _tune(args) -> int:
-    spec = _load(args, extra=("tune",))
+    spec = _load(args, extra=("tune",), fusion=False)  # it differentiates, reverse mode too
     from boundjax.jobs import tune
     from boundjax.report import tune as tune_report
     from boundjax.store.folder import Claim
@@ -278,7 +281,8 @@ def _certify(args) -> int:
     from boundjax.config import certify as cert_spec
 
     cspec = cert_spec.load(args.spec, method=args.method, epsilon=args.epsilon, delta=args.delta)
-    _configure(cspec.sweep.sim.dtype == "float64", args.devices, cache=not args.no_cache)
+    # Its worst-case search differentiates (in reverse mode too): no multi-output fusion.
+    _configure(cspec.sweep.sim.dtype == "float64", args.devices, not args.no_cache, False)
     from boundjax.jobs import certify
     from boundjax.report import certify as cert_report
 

@@ -76,6 +76,19 @@ HOISTING = ("xla_cpu_small_while_loop_byte_threshold", 10**9)
 MASKED_INTERLEAVE = ("-enable-masked-interleaved-mem-accesses", "1")
 FOLD_TAIL = ("-tail-folding-policy", "prefer-fold-tail")  # jaxlib >= 0.10.1
 FOLD_TAIL_BEFORE = ("-prefer-predicate-over-epilogue", "predicate-else-scalar-epilogue")
+# XLA:CPU's multi-output fusion: sibling and producer-consumer loops fused into one loop
+# with several outputs, so a step's arrays make fewer passes through L1 (the sample loop's
+# metric fields, the stage loop's state). LLVM vectorizes such a loop only with run-time
+# checks that its output buffers do not overlap its inputs, more than it allows by default
+# ("loop not vectorized: too many memory checks needed"; without MEMORY_CHECKS the fused
+# loops ran scalar and slower, which is why the pass did not pay when tried alone). AMD
+# EPYC (AVX2), reference workload, 32 768 rows x 500 steps, medians of ten calls,
+# alternating processes: float32 105-110 M trajectory-steps/s against 90-93, float64
+# 44-46 against 41-43 (2 KiB sub-chunks: 115 and 47). Off in a process that
+# differentiates (``host_flags(fusion=False)``: the tuning and certificate jobs): a
+# reverse-mode gradient through it took 72 s against 0.58 s (``benchmarks/gradient.py``).
+MULTI_OUTPUT_FUSION = ("xla_cpu_use_multi_output_fusion", "true")
+MEMORY_CHECKS = ("-vectorize-memory-check-threshold", "100000")
 SMALL_CALL = "xla_cpu_small_call"  # the attribute of a hoisted loop in the compiled HLO
 REGION_ANALYSIS = "xla_cpu_copy_insertion_use_region_analysis"
 
@@ -101,11 +114,14 @@ class Layout:
     options: dict
 
 
-# Hoisted: 1 KiB arrays (256 float32 or 128 float64 rows: 1.01-1.07x 2 KiB, 1.2-1.3x 8
-# KiB); 512-bit vectors (XLA:CPU targets 256-bit ones by default, even on AVX-512 hosts). No
+# Hoisted: 2 KiB arrays (512 float32 or 256 float64 rows). With the multi-output fusion
+# (AMD EPYC, as above): float32 115 M trajectory-steps/s against 106-109 at 1 KiB and
+# 108-113 at 4 KiB, float64 47 against 45-47 and 37-42; without it the size moved neither
+# dtype here, and on an AVX-512 Xeon 1 KiB ran 1.01-1.07x 2 KiB. 512-bit vectors (XLA:CPU
+# targets 256-bit ones by default, even on AVX-512 hosts). No
 # region analysis in copy insertion: with it, this jaxlib miscompiles the hoisted RK4 stage
 # loop (the reference workload's float64 MAE 4.4e-5 off the NumPy loop's; 7e-15 without it).
-HOISTED = Layout(1024, {"xla_cpu_prefer_vector_width": 512})
+HOISTED = Layout(2048, {"xla_cpu_prefer_vector_width": 512})
 # Thunked: 32 KiB arrays (8192 float32 or 4096 float64 rows keep the body's ~50 arrays in
 # L2), and region analysis, without which the while body copies about 40 carried arrays
 # per sample (float32, 16 384 rows on one device: 2.1e7 trajectory-steps/s by default, 2.9e7
@@ -120,17 +136,19 @@ def _option(flags: str, key: str) -> str | None:
     return found[-1] if found else None
 
 
-def with_backend_options(flags: str) -> str:
-    """The ``XLA_FLAGS`` value ``flags`` with the loop hoisting (``HOISTING``) and the
-    tail folding (``tail_folding()``) among its backend options; one set there already
-    keeps the user's value."""
+def with_backend_options(flags: str, fusion: bool = True) -> str:
+    """The ``XLA_FLAGS`` value ``flags`` with the loop hoisting (``HOISTING``), the tail
+    folding (``tail_folding()``) and, with ``fusion``, the multi-output fusion and its
+    vectorization (``MULTI_OUTPUT_FUSION``, ``MEMORY_CHECKS``) among its backend options;
+    one set there already keeps the user's value."""
     parts = flags.split()
     extra = [i for i, p in enumerate(parts) if p.startswith("--xla_backend_extra_options=")]
     if not extra:  # XLA keeps the last of repeated flags: options join that one
         parts.append("--xla_backend_extra_options=")
         extra = [len(parts) - 1]
     last = parts[extra[-1]]
-    for key, value in (HOISTING, *tail_folding()):
+    fused = (MULTI_OUTPUT_FUSION, MEMORY_CHECKS) if fusion else ()
+    for key, value in (HOISTING, *tail_folding(), *fused):
         if _option(last, key) is None:
             last += f"{'' if last.endswith('=') else ','}{key}={value}"
     parts[extra[-1]] = last
@@ -140,16 +158,19 @@ def with_backend_options(flags: str) -> str:
 DEVICE_COUNT = "--xla_force_host_platform_device_count"
 
 
-def host_flags(flags: str, devices: int | None = None, hoist: bool = True) -> str:
+def host_flags(
+    flags: str, devices: int | None = None, hoist: bool = True, fusion: bool = True
+) -> str:
     """The ``XLA_FLAGS`` value ``flags`` with ``devices`` CPU devices (replacing a count
-    set there; None: left as it is) and, with ``hoist``, the loop hoisting and the tail
-    folding (``with_backend_options``): what a process running the engine sets before JAX
-    starts."""
+    set there; None: left as it is) and, with ``hoist``, the loop hoisting, the tail
+    folding and (with ``fusion``; False in a process that differentiates in reverse mode)
+    the multi-output fusion (``with_backend_options``): what a process running the engine
+    sets before JAX starts."""
     parts = flags.split()
     if devices:
         parts = [f for f in parts if not f.startswith(DEVICE_COUNT)] + [f"{DEVICE_COUNT}={devices}"]
     flags = " ".join(parts)
-    return with_backend_options(flags) if hoist else flags
+    return with_backend_options(flags, fusion) if hoist else flags
 
 
 def hoisting(flags: str | None = None) -> bool:

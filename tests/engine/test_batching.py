@@ -152,8 +152,8 @@ def test_the_carried_rk4_step_is_exactly_the_textbook_step():
 
 
 def test_sub_chunks_are_cache_sized_on_a_cpu_and_whole_on_an_accelerator():
-    assert sub_chunks(50_000, sub_rows_for("float32", "cpu", hoisted=True)) == (196, 256)  # 1 KiB
-    assert sub_chunks(50_000, sub_rows_for("float64", "cpu", hoisted=True)) == (391, 128)
+    assert sub_chunks(50_000, sub_rows_for("float32", "cpu", hoisted=True)) == (98, 512)  # 2 KiB
+    assert sub_chunks(50_000, sub_rows_for("float64", "cpu", hoisted=True)) == (196, 256)
     assert sub_chunks(50_000, sub_rows_for("float32", "cpu", hoisted=False)) == (7, 7152)  # 32 KiB
     assert sub_chunks(50_000, sub_rows_for("float64", "cpu", hoisted=False)) == (13, 3856)
     assert sub_chunks(50_000, sub_rows_for("float32", "gpu")) == (1, 50_000)
@@ -163,22 +163,32 @@ def test_sub_chunks_are_cache_sized_on_a_cpu_and_whole_on_an_accelerator():
 def test_the_backend_options_join_the_users_xla_flags_and_the_hoisting_is_read_from_them():
     key = "xla_cpu_small_while_loop_byte_threshold"
     folding = "-tail-folding-policy=prefer-fold-tail,-enable-masked-interleaved-mem-accesses=1"
-    assert with_backend_options("") == f"--xla_backend_extra_options={key}=1000000000,{folding}"
+    fusion = "xla_cpu_use_multi_output_fusion=true,-vectorize-memory-check-threshold=100000"
+    assert with_backend_options("") == (
+        f"--xla_backend_extra_options={key}=1000000000,{folding},{fusion}"
+    )
+    assert with_backend_options("", fusion=False) == (
+        f"--xla_backend_extra_options={key}=1000000000,{folding}"
+    )
     both = with_backend_options(
         "--xla_force_host_platform_device_count=2 --xla_backend_extra_options=a=1"
     )
     assert both.split() == [
         "--xla_force_host_platform_device_count=2",
-        f"--xla_backend_extra_options=a=1,{key}=1000000000,{folding}",
+        f"--xla_backend_extra_options=a=1,{key}=1000000000,{folding},{fusion}",
     ]
-    mine = f"--xla_backend_extra_options={key}=0,-tail-folding-policy=dont-fold-tail"
+    mine = (
+        f"--xla_backend_extra_options={key}=0,-tail-folding-policy=dont-fold-tail,"
+        "xla_cpu_use_multi_output_fusion=false"
+    )
     assert with_backend_options(mine) == (  # the user's own settings are kept
-        f"{mine},-enable-masked-interleaved-mem-accesses=1"
+        f"{mine},-enable-masked-interleaved-mem-accesses=1,-vectorize-memory-check-threshold=100000"
     )
     count = "--xla_force_host_platform_device_count"
     assert host_flags(f"{count}=8 --a", 2).split()[:2] == ["--a", f"{count}=2"]  # replaced
     assert host_flags(f"{count}=8", None).split()[0] == f"{count}=8"  # kept
     assert host_flags("", 2, hoist=False) == f"{count}=2"
+    assert "multi_output" not in host_flags("", 2, fusion=False)
     assert hoisting(host_flags("", 2))
     assert hoisting(with_backend_options("--xla_cpu_enable_fast_math=false"))
     assert not hoisting(f"--xla_backend_extra_options={key}=0")

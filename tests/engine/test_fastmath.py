@@ -1,6 +1,9 @@
 """The polynomial sin/cos against NumPy's libm, and their derivatives."""
 
-import re
+import json
+import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -55,11 +58,18 @@ def test_the_jvp_gives_sincos_bit_for_bit_and_nan_where_x_is_not_finite(fn):
     assert np.all(np.isnan(np.asarray(s[-2:])))
 
 
-def _polynomials_in_tangent_loops(fn) -> tuple:
-    """(in a loop over P = 3 batched tangents, anywhere): whether XLA:CPU's compiled forward
-    mode of x -> x sin x + cos x evaluates the polynomials (their range reduction,
-    ``round-nearest-even``) there."""
+# Run in a process configured as the tuning job's (``host_flags(fusion=False)``): the
+# multi-output fusion of the sweeps' processes fuses the primal polynomials into the
+# tangents' loop anyway, which is one reason the jobs that differentiate keep it off.
+_TANGENT_LOOPS = """
+import json, os, re, sys
+from boundjax.engine import batching
+os.environ["XLA_FLAGS"] = batching.host_flags("", None, fusion=False)
+import jax, jax.numpy as jnp
+jax.config.update("jax_enable_x64", True)
+from boundjax.engine import fastmath
 
+def loops(fn):
     def f(x):
         s, c = fn(x)
         return s * x + c
@@ -69,15 +79,25 @@ def _polynomials_in_tangent_loops(fn) -> tuple:
         return jax.vmap(lambda t: jax.jvp(f, (x,), (t,))[1])(tangents)
 
     hlo = jax.jit(jac).lower(jnp.linspace(0.0, 1.0, 128)).compile().as_text()
-    computations = re.split(r"\n(?=\S)", hlo)  # a header at column 0, its body indented
-    batched = [c for c in computations if "[3,128]" in c.split("\n")[0].split("->")[-1]]
+    computations = re.split(r"\\n(?=\\S)", hlo)  # a header at column 0, its body indented
+    batched = [c for c in computations if "[3,128]" in c.split("\\n")[0].split("->")[-1]]
     assert batched, "no loop over the batch of tangents"
-    return tuple(any("round-nearest-even" in c for c in cs) for cs in (batched, computations))
+    return [any("round-nearest-even" in c for c in cs) for cs in (batched, computations)]
+
+print(json.dumps({name: loops(getattr(fastmath, name)) for name in sys.argv[1:]}))
+"""
 
 
 def test_a_batch_of_tangents_does_not_recompute_the_state_polynomials():
     """Forward mode with P tangents batched ``[P, N]`` (the tuning job's): XLA:CPU fuses
     cheap producers into each consumer, so with ``sincos`` the tangents' loop evaluates
-    the polynomials P times per element; ``state_sincos`` keeps them out."""
-    assert _polynomials_in_tangent_loops(fastmath.sincos) == (True, True)
-    assert _polynomials_in_tangent_loops(fastmath.state_sincos) == (False, True)
+    the polynomials P times per element (in a loop over the tangents, anywhere: their
+    range reduction, ``round-nearest-even``); ``state_sincos`` keeps them out."""
+    names = ["sincos", "state_sincos"]
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    proc = subprocess.run(
+        [sys.executable, "-c", _TANGENT_LOOPS, *names], capture_output=True, text=True, env=env
+    )
+    assert proc.returncode == 0, proc.stderr
+    found = json.loads(proc.stdout)
+    assert found == {"sincos": [True, True], "state_sincos": [False, True]}

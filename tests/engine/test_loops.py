@@ -19,5 +19,6 @@ def test_every_part_of_the_step_names_its_loops():
     runner = BatchRunner(spec.sim, scn, shared=shared_leaves(spec, W.CONTROLLER))
     parts = collections.Counter(L.loop_parts(runner.compiled.as_text()).values())
     assert set(L.SCOPES) <= set(parts), parts
-    assert parts["metrics"] >= 10, parts  # the accumulator: a loop per field
+    # The accumulator's fields, several to a loop under the multi-output fusion (8 here).
+    assert parts["metrics"] >= 5, parts
     assert parts["other"] <= 2, parts  # scalar counters of the two loops at most
