@@ -20,9 +20,9 @@ step instead of four (each a range-reduced sine).
 A caller that wants to see what the plant sees at every stage passes ``observed``, a
 pytree of running maxima (start from -inf, or from what the caller saw at t0); ``rhs``
 then returns ``(z', obs)`` and the step returns ``(z_next, elementwise max of observed
-and every stage's obs)`` (negate a value to track its minimum; a complex leaf is a pair of
-maxima, ``engine.pairs``; ``maximum`` replaces the leafwise maximum, as the rollout's
-magnitudes do). The rollout's assumption flags use it: a bound must hold where the
+and every stage's obs)`` (negate a value to track its minimum; a pair of maxima,
+``engine.pairs``, is two leaves; ``maximum`` replaces the leafwise maximum, as the
+rollout's magnitudes do). The rollout's assumption flags use it: a bound must hold where the
 integrator evaluates the plant, not only at the samples.
 """
 

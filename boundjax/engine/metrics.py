@@ -128,7 +128,7 @@ def seen(xs, f, g, diverged):
     f_x2, g_g = pairs.pack(jnp.abs(f), jnp.abs(x2)), pairs.pack(-g, g)
     low = jnp.full_like(g, -INF)
     none = pairs.pack(low, low)
-    return jnp.where(diverged, none, f_x2), jnp.where(diverged, none, g_g)
+    return pairs.where(diverged, none, f_x2), pairs.where(diverged, none, g_g)
 
 
 def seen_maximum(old, new) -> tuple:

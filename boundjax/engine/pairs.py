@@ -1,18 +1,15 @@
-"""Two real arrays carried as one complex array, for XLA:CPU.
+"""Pairs: two quantities that the step updates together, and their maxima.
 
-XLA:CPU fuses no multi-output loops by default: every array a loop body produces is
-written by its own fused loop, one pass over memory each, re-reading whatever inputs it
-shares with its siblings (its multi-output fusion pass, switched on, did not help: see
-the README's Performance). Two quantities that are always updated together (a running
-maximum of |f| and of |x2|, two sums) cost one pass when they are the real and imaginary
-parts of a complex array. The arithmetic on each part is the real one, bit for bit:
-``+`` and ``where`` act on both parts alike, ``maximum`` here takes each part's own
-(complex numbers have no order). Reference workload, float64, assumption extremes at the
-RK4 stages: 1.2-1.4x the trajectory-steps per second of four real running maxima. Not
-everywhere: the whole metric accumulator as ten pairs made sweeps 5-25 % faster (0-5 %
-once RK4's stages carried f and g) but the tuning job's forward-mode gradient 1.3-1.7x
-slower, so only its plant extremes, which the stage loop carries, are pairs. The maxima
-of magnitudes, paired or not, take ``magnitude_maximum``: one integer maximum of the bits.
+A pair is a tuple of two real arrays: (x_d, x_d'), (f, g) at a stage point, (d(t),
+d(t + h/2)), the running maxima (|f|, |x2|) and (-g, g). With XLA:CPU's multi-output
+fusion (``engine.batching.MULTI_OUTPUT_FUSION``) both parts are written by one fused
+loop, each contiguously. Until then a pair was one complex array, the only way to get
+two outputs from one loop; but a complex array interleaves its parts, which the
+multi-output loops read with strides, and LLVM left such loops scalar ("unsafe indirect
+dependence"). AMD EPYC, reference workload, 32 768 rows x 500 steps, medians of ten
+calls, alternating processes: float32 116-118 M trajectory-steps/s against 105, float64
+55 against 45 (README, "Performance"). The maxima of magnitudes, paired or not, take
+``magnitude_maximum``: one integer maximum of the bits.
 
 Example:
     >>> import jax.numpy as jnp
@@ -27,21 +24,25 @@ import jax
 import jax.numpy as jnp
 
 
-def pack(a, b):
-    """The pair (a, b) as ``a + i b`` (same precision: float32 -> complex64)."""
-    return jax.lax.complex(a, b)
+def pack(a, b) -> tuple:
+    """The pair (a, b)."""
+    return (a, b)
 
 
-def unpack(z):
-    """``(real, imaginary)`` of a pair."""
-    return jnp.real(z), jnp.imag(z)
+def unpack(z) -> tuple:
+    """``(a, b)`` of a pair."""
+    return z
+
+
+def where(c, x, y):
+    """``jnp.where`` of two arrays, or of two pairs part by part."""
+    return jax.tree.map(lambda a, b: jnp.where(c, a, b), x, y)
 
 
 def maximum(x, y):
-    """Elementwise maximum; of a pair, each part's own (NaN propagates, as jnp.maximum)."""
-    if not jnp.iscomplexobj(x):
-        return jnp.maximum(x, y)
-    return pack(jnp.maximum(x.real, y.real), jnp.maximum(x.imag, y.imag))
+    """Elementwise maximum of two arrays, or of two pairs part by part (NaN propagates,
+    as jnp.maximum)."""
+    return jax.tree.map(jnp.maximum, x, y)
 
 
 def magnitude_maximum(x, y):
@@ -53,9 +54,7 @@ def magnitude_maximum(x, y):
     fix-up), this is one (reference workload: 1.03-1.07x the trajectory-steps per second
     in float32, 1.05x in float64; README, "Performance"). It orders subnormals, which
     XLA:CPU's float maximum takes for zero."""
-    if jnp.iscomplexobj(x):
-        return pack(magnitude_maximum(x.real, y.real), magnitude_maximum(x.imag, y.imag))
-    return _bits_maximum(x, y)
+    return jax.tree.map(_bits_maximum, x, y)
 
 
 @jax.custom_jvp

@@ -363,7 +363,7 @@ def _sample(sim: Sim, scn: Scenario):
             acc = M.mark_diverged(acc, ~ok)
             keep = acc.diverged
             if fg_next is not None:  # a frozen trajectory keeps the (f, g) of the state it kept
-                fg_next = jnp.where(keep, ahead.fg, fg_next)
+                fg_next = pairs.where(keep, ahead.fg, fg_next)
             xs_next, c_next = jax.tree.map(
                 lambda new, old: jnp.where(keep, old, new), (xs_next, c_next), (xs, c)
             )
