@@ -9,7 +9,8 @@ each compiled once; the best run of ``--repeats`` rounds (J and forward mode thr
 in a row in each, reverse mode one), the cost in forward passes (best run over J's best
 run), XLA's temporaries and the compile time. The process is configured as
 ``boundjax tune`` configures it (its devices, the loop hoisting, no multi-output fusion,
-64-bit JAX only for a float64 spec), without the rest of the job (tuning, landscape, baselines).
+64-bit JAX only for a float64 spec), without the rest of the job (tuning, landscape,
+baselines).
 """
 
 from __future__ import annotations

@@ -73,6 +73,9 @@ HOISTING = ("xla_cpu_small_while_loop_byte_threshold", 10**9)
 # vectors is masked in every iteration instead (README, "LLVM's tail folding"). LLVM exits
 # the process on an option it does not know, and jaxlib 0.10.1's LLVM renamed the policy
 # (``tail_folding``; both names checked in the jaxlib binaries, the old one on 0.10.0).
+# Pairs are real arrays since the multi-output fusion; on the AMD EPYC of that change the
+# folding still made no difference beyond the drift (float32 medians 120 against 120,
+# float64 49 against 44; best of ten 54 and 53).
 MASKED_INTERLEAVE = ("-enable-masked-interleaved-mem-accesses", "1")
 FOLD_TAIL = ("-tail-folding-policy", "prefer-fold-tail")  # jaxlib >= 0.10.1
 FOLD_TAIL_BEFORE = ("-prefer-predicate-over-epilogue", "predicate-else-scalar-epilogue")
@@ -118,9 +121,9 @@ class Layout:
 # (AMD EPYC, as above): float32 115 M trajectory-steps/s against 106-109 at 1 KiB and
 # 108-113 at 4 KiB, float64 47 against 45-47 and 37-42; without it the size moved neither
 # dtype here, and on an AVX-512 Xeon 1 KiB ran 1.01-1.07x 2 KiB. 512-bit vectors (XLA:CPU
-# targets 256-bit ones by default, even on AVX-512 hosts). No
-# region analysis in copy insertion: with it, this jaxlib miscompiles the hoisted RK4 stage
-# loop (the reference workload's float64 MAE 4.4e-5 off the NumPy loop's; 7e-15 without it).
+# targets 256-bit ones by default, even on AVX-512 hosts). No region analysis in copy
+# insertion: with it, this jaxlib miscompiles the hoisted RK4 stage loop (the reference
+# workload's float64 MAE 4.4e-5 off the NumPy loop's; 7e-15 without it).
 HOISTED = Layout(2048, {"xla_cpu_prefer_vector_width": 512})
 # Thunked: 32 KiB arrays (8192 float32 or 4096 float64 rows keep the body's ~50 arrays in
 # L2), and region analysis, without which the while body copies about 40 carried arrays

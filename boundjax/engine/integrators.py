@@ -22,8 +22,8 @@ pytree of running maxima (start from -inf, or from what the caller saw at t0); `
 then returns ``(z', obs)`` and the step returns ``(z_next, elementwise max of observed
 and every stage's obs)`` (negate a value to track its minimum; a pair of maxima,
 ``engine.pairs``, is two leaves; ``maximum`` replaces the leafwise maximum, as the
-rollout's magnitudes do). The rollout's assumption flags use it: a bound must hold where the
-integrator evaluates the plant, not only at the samples.
+rollout's magnitudes do). The rollout's assumption flags use it: a bound must hold where
+the integrator evaluates the plant, not only at the samples.
 """
 
 from __future__ import annotations
