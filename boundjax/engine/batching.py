@@ -75,7 +75,8 @@ HOISTING = ("xla_cpu_small_while_loop_byte_threshold", 10**9)
 # (``tail_folding``; both names checked in the jaxlib binaries, the old one on 0.10.0).
 # Pairs are real arrays since the multi-output fusion; on the AMD EPYC of that change the
 # folding still made no difference beyond the drift (float32 medians 120 against 120,
-# float64 49 against 44; best of ten 54 and 53).
+# float64 49 against 44, best of ten 54 and 53: the second of two alternating rounds,
+# the first disturbed).
 MASKED_INTERLEAVE = ("-enable-masked-interleaved-mem-accesses", "1")
 FOLD_TAIL = ("-tail-folding-policy", "prefer-fold-tail")  # jaxlib >= 0.10.1
 FOLD_TAIL_BEFORE = ("-prefer-predicate-over-epilogue", "predicate-else-scalar-epilogue")

@@ -111,8 +111,8 @@ def init(dtype) -> Accumulator:
         peak_u=z,
         energy=z,
         diverged=jnp.zeros((), bool),
-        f_x2=pairs.pack(z, z),
-        g=pairs.pack(-inf, -inf),
+        f_x2=(z, z),
+        g=(-inf, -inf),
         max_abs_d=z,
         max_abs_xd1=z,
         max_abs_xd2=z,
@@ -125,9 +125,9 @@ def seen(xs, f, g, diverged):
     and (-g, g) (``-g`` so that its maximum is -min g). -inf where ``diverged`` (before
     this sample), so that a diverged trajectory's frozen evaluations change no maximum."""
     x2 = xs[1] if len(xs) > 1 else jnp.zeros_like(f)
-    f_x2, g_g = pairs.pack(jnp.abs(f), jnp.abs(x2)), pairs.pack(-g, g)
+    f_x2, g_g = (jnp.abs(f), jnp.abs(x2)), (-g, g)
     low = jnp.full_like(g, -INF)
-    none = pairs.pack(low, low)
+    none = (low, low)
     return pairs.where(diverged, none, f_x2), pairs.where(diverged, none, g_g)
 
 
@@ -226,7 +226,7 @@ def finalize(
     never = ~(jnp.abs(acc.e_last) <= band) | acc.diverged
     settled = jnp.where(never, jnp.inf, settled)
     b = {k: jnp.asarray(v) for k, v in bounds.items()}
-    (max_abs_f, max_abs_x2), (g_neg, max_g) = pairs.unpack(acc.f_x2), pairs.unpack(acc.g)
+    (max_abs_f, max_abs_x2), (g_neg, max_g) = acc.f_x2, acc.g
     min_g = -g_neg
     plant = (max_abs_f, min_g, max_g, acc.max_abs_d, max_abs_x2)
     # a live sample saw a non-finite f, g, d or x2 (each checked apart: a sum of large

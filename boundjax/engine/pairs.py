@@ -13,8 +13,8 @@ calls, alternating processes: float32 116-118 M trajectory-steps/s against 105, 
 
 Example:
     >>> import jax.numpy as jnp
-    >>> z = maximum(pack(jnp.array(1.0), jnp.array(5.0)), pack(jnp.array(3.0), jnp.array(2.0)))
-    >>> [float(v) for v in unpack(z)]
+    >>> z = maximum((jnp.array(1.0), jnp.array(5.0)), (jnp.array(3.0), jnp.array(2.0)))
+    >>> [float(v) for v in z]
     [3.0, 5.0]
 """
 
@@ -22,16 +22,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-
-
-def pack(a, b) -> tuple:
-    """The pair (a, b)."""
-    return (a, b)
-
-
-def unpack(z) -> tuple:
-    """``(a, b)`` of a pair."""
-    return z
 
 
 def where(c, x, y):

@@ -177,7 +177,7 @@ def _prepare(scn):
 
     def prepare(xs, t):
         with jax.named_scope("plant"):
-            return pairs.pack(*f_and_g(scn.plant, jnp.stack(xs), t))
+            return tuple(f_and_g(scn.plant, jnp.stack(xs), t))
 
     return prepare
 
@@ -188,7 +188,7 @@ def _slope_held(scn, u, diverged, observe: bool):
     caller, which has every d)."""
 
     def slope(xs, fg, d):
-        f, g = pairs.unpack(fg)
+        f, g = fg
         rate = _rate(scn.plant, xs, f, g, u + d)
         return (rate, M.seen(xs, f, g, diverged)) if observe else rate
 
@@ -257,10 +257,10 @@ class Ahead:
 
     def values(self) -> tuple:
         """``(ref, noise, d, f, g, d_half, d_end)``; d_half and d_end None unless staged."""
-        xd, xd1 = pairs.unpack(self.ref)
-        xd2, noise = pairs.unpack(self.ref2)
-        f, g = pairs.unpack(self.fg)
-        d, d_half = pairs.unpack(self.d) if self.d_end is not None else (self.d, None)
+        xd, xd1 = self.ref
+        xd2, noise = self.ref2
+        f, g = self.fg
+        d, d_half = self.d if self.d_end is not None else (self.d, None)
         return (xd, xd1, xd2), noise, d, f, g, d_half, self.d_end
 
 
@@ -269,13 +269,13 @@ def _ahead(sim, scn, xs, t, prev: Ahead | None, fg=None) -> Ahead:
     t + h) where there is one, (f, g) the integrator's ``fg`` where it has them."""
     fg = _prepare(scn)(xs, t) if fg is None else fg
     xd, xd1, xd2 = derivatives(scn.reference, t)
-    ahead = Ahead(pairs.pack(xd, xd1), pairs.pack(xd2, scn.noise(t)), fg, None)
+    ahead = Ahead((xd, xd1), (xd2, scn.noise(t)), fg, None)
     d = scn.disturbance(t) if prev is None or prev.d_end is None else prev.d_end
     if not _staged(sim):
         return dataclasses.replace(ahead, d=d)
     h = scn.Ts / sim.substeps
     half = scn.disturbance(t + 0.5 * h)
-    return dataclasses.replace(ahead, d=pairs.pack(d, half), d_end=scn.disturbance(t + h))
+    return dataclasses.replace(ahead, d=(d, half), d_end=scn.disturbance(t + h))
 
 
 def _advance(sim, scn, xs, c, t, ahead: Ahead, acc):

@@ -144,8 +144,8 @@ def test_magnitude_maximum_is_the_ieee_maximum_of_magnitudes_and_minus_inf(dtype
     normal = (np.abs(a) != tiny) & (np.abs(a) != 2 * tiny) & (b != tiny) & (b != 2 * tiny)
     xla = np.asarray(jnp.maximum(jnp.asarray(a), jnp.asarray(b)))
     np.testing.assert_array_equal(got[normal & ~nan], xla[normal & ~nan])
-    z = pairs.magnitude_maximum(pairs.pack(jnp.asarray(a), jnp.asarray(b)), pairs.pack(b, a))
-    re, im = (np.asarray(p) for p in pairs.unpack(z))
+    z = pairs.magnitude_maximum((jnp.asarray(a), jnp.asarray(b)), (b, a))
+    re, im = (np.asarray(p) for p in z)
     np.testing.assert_array_equal(re.view(bits)[~nan], want.view(bits)[~nan])
     np.testing.assert_array_equal(im.view(bits)[~nan], want.view(bits)[~nan])
     x, y = jnp.asarray(v[:6]), jnp.asarray(v[[1, 1, 3, 0, 5, 3]])  # a tie, -inf, inf
