@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.metadata
 import logging
+import math
 import os
 import re
 import sys
@@ -288,8 +289,45 @@ def map_chunks(block, leaves: list, rows: int):
     pad = -n % rows
     if pad:
         leaves = [jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]) for a in leaves]
-    out = jax.lax.map(block, [a.reshape(-1, rows, *a.shape[1:]) for a in leaves])
-    return jax.tree.map(lambda a: a.reshape(n + pad, *a.shape[2:])[:n], out)
+    shapes = []  # the block's output structure, seen when lax.map traces it
+
+    def slabbed(part):
+        tree = block(part)
+        shapes.append(jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), tree))
+        return _slabs(tree)
+
+    out = jax.lax.map(slabbed, [a.reshape(-1, rows, *a.shape[1:]) for a in leaves])
+    return _unslab([s.reshape(n + pad, -1)[:n] for s in out], shapes[0])
+
+
+# lax.map writes each output of a sub-chunk into its stacked [count, rows, ...] result. The
+# multi-output fusion merges those writes into one loop, which XLA:CPU does not run in
+# place: it rewrites every row of every output at each sub-chunk, O(N) work per sub-chunk
+# (float64, 500 steps, 2 devices: 57 M trajectory-steps/s at 32 768 rows, 50 at 100 352,
+# 42 at 200 704). The outputs go out as one [rows, K] slab per dtype instead: one write
+# per dtype, in place.
+def _slabs(tree) -> list:
+    """``tree``'s ``[rows, ...]`` leaves as one ``[rows, K]`` array per dtype, in the order
+    of first appearance."""
+    groups: dict = {}
+    for a in jax.tree.leaves(tree):
+        groups.setdefault(a.dtype, []).append(a.reshape(a.shape[0], -1))
+    return [jnp.concatenate(g, axis=1) for g in groups.values()]
+
+
+def _unslab(slabs: list, shapes) -> Any:
+    """The pytree of ``shapes`` (``[rows, ...]`` leaves) from ``_slabs``' arrays of n rows."""
+    leaves, treedef = jax.tree.flatten(shapes)
+    columns = dict(zip(dict.fromkeys(a.dtype for a in leaves), slabs, strict=True))
+    start: dict = {}
+    out = []
+    for a in leaves:
+        width = math.prod(a.shape[1:])
+        j = start.get(a.dtype, 0)
+        start[a.dtype] = j + width
+        block = columns[a.dtype][:, j : j + width]
+        out.append(block.reshape(block.shape[0], *a.shape[1:]))
+    return treedef.unflatten(out)
 
 
 def mapped(fn, sim: Sim, count: int, rows: int, treedef, shared: list):

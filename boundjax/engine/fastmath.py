@@ -58,15 +58,26 @@ def _horner(z, coefs):
 def poly_sincos(x):
     """(sin x, cos x) as polynomials from one shared range reduction (any backend)."""
     S, C, P = (S64, C64, P64) if x.dtype == jnp.float64 else (S32, C32, P32)
-    k = jnp.round(x * (2 / math.pi))
+    k, q = _quadrant(x)
     r = ((x - k * P[0]) - k * P[1]) - k * P[2]  # x - k pi/2, |r| <= pi/4
     z = r * r
     s = r + r * z * _horner(z, S)
     c = 1.0 - 0.5 * z + z * z * _horner(z, C)
-    q = jnp.where(jnp.isfinite(k), k, 0).astype(jnp.int32)  # quadrant of x
     swap = (q & 1) == 1
     sn, cs = jnp.where(swap, c, s), jnp.where(swap, s, c)
     return jnp.where((q & 2) == 2, -sn, sn), jnp.where(((q + 1) & 2) == 2, -cs, cs)
+
+
+def _quadrant(x):
+    """(k, k's low bits as an integer), k = x 2/pi rounded to the nearest integer. The bits
+    are those of k + 1.5 2^52 (float64; 1.5 2^23 in float32), whose mantissa's low bits
+    hold k exactly for |k| < 2^51 (2^22): a bit pattern, not a conversion to an integer
+    type, which XLA saturates with four compares and selects per element. A NaN or inf x
+    gives a NaN r, so a NaN result, whatever the bits."""
+    f64 = x.dtype == jnp.float64
+    k = jnp.round(x * (2 / math.pi))
+    shift = jnp.asarray(1.5 * 2.0 ** (52 if f64 else 23), x.dtype)
+    return k, jax.lax.bitcast_convert_type(k + shift, jnp.int64 if f64 else jnp.int32)
 
 
 def _native_sincos(x):
