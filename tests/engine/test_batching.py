@@ -1,6 +1,7 @@
 """BatchRunner: shared (unbatched) leaves, stage inputs of the integrator."""
 
 import os
+import re
 import subprocess
 import sys
 
@@ -19,6 +20,7 @@ from boundjax.engine.batching import (
     constant_leaves,
     hoisting,
     host_flags,
+    map_chunks,
     runs_hoisted,
     same_rows,
     sub_chunks,
@@ -158,6 +160,46 @@ def test_sub_chunks_are_cache_sized_on_a_cpu_and_whole_on_an_accelerator():
     assert sub_chunks(50_000, sub_rows_for("float64", "cpu", hoisted=False)) == (13, 3856)
     assert sub_chunks(50_000, sub_rows_for("float32", "gpu")) == (1, 50_000)
     assert sub_chunks(3, sub_rows_for("float32", "gpu")) == (1, 16)  # whole SIMD widths
+
+
+def test_map_chunks_returns_every_output_of_every_row_whatever_its_dtype_and_shape():
+    """The sub-chunks' outputs travel as one slab per dtype; a padded last chunk, trailing
+    axes and several dtypes must come back leaf for leaf (against the block on all rows)."""
+    x = jnp.arange(23, dtype=jnp.float64)
+    k = jnp.arange(23, dtype=jnp.int32)
+
+    def block(part):
+        a, b = part
+        return {
+            "sum": a + b,
+            "big": a > 10,
+            "trace": jnp.stack([a, 2 * a, 3 * a], axis=1).reshape(-1, 3, 1),
+            "count": b * 2,
+            "last": -a,
+        }
+
+    got = jax.jit(lambda a, b: map_chunks(block, [a, b], 8))(x, k)
+    want = block([x, k])
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+    for name in want:
+        assert got[name].dtype == want[name].dtype and got[name].shape == want[name].shape
+        np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+
+
+def test_the_sub_chunks_write_their_outputs_in_one_update_per_dtype():
+    """A lax.map whose outputs the multi-output fusion merges into one loop rewrote every
+    row of every output at each sub-chunk (float64, 500 steps: 57 M trajectory-steps/s at
+    32 768 rows, 42 at 200 704): each update of the stacked outputs must be one array."""
+    batch, sim = _batch(n=600, n_steps=20)  # float64: 3 sub-chunks of 256 rows (2 devices: 2)
+    text = BatchRunner(sim, batch, shared=constant_leaves(batch)).compiled.as_text()
+    updates = [
+        line.split(" = ", 1)[1]
+        for line in text.splitlines()
+        if re.match(r"\s+%[\w.-]*dynamic-update-slice[\w.-]* = ", line)
+    ]
+    assert updates, "no dynamic-update-slice in the compiled HLO: the test no longer applies"
+    merged = [u for u in updates if u.startswith("(")]
+    assert not merged, merged
 
 
 def test_the_backend_options_join_the_users_xla_flags_and_the_hoisting_is_read_from_them():
