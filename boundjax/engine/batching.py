@@ -303,9 +303,10 @@ def map_chunks(block, leaves: list, rows: int):
 # lax.map writes each output of a sub-chunk into its stacked [count, rows, ...] result. The
 # multi-output fusion merges those writes into one loop, which XLA:CPU does not run in
 # place: it rewrites every row of every output at each sub-chunk, O(N) work per sub-chunk
-# (float64, 500 steps, 2 devices: 57 M trajectory-steps/s at 32 768 rows, 50 at 100 352,
-# 42 at 200 704). The outputs go out as one [rows, K] slab per dtype instead: one write
-# per dtype, in place.
+# (reference workload, float64, 500 steps, 2 devices, best of six calls: 57 M
+# trajectory-steps/s at 32 768 rows, 50 at 100 352, 42 at 200 704). The outputs go out as
+# one [rows, K] slab per dtype instead, one write per dtype, in place: 62-66 at every size
+# from 16 384 to 200 704 rows (float32 140-143 at 32 768 to 200 704).
 def _slabs(tree) -> list:
     """``tree``'s ``[rows, ...]`` leaves as one ``[rows, K]`` array per dtype, in the order
     of first appearance."""

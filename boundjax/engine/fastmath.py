@@ -9,10 +9,13 @@ about 1.5 ulp) for |x| <= 1e5.
 
 Cody-Waite reduction by pi/2 in three parts (exact k P[0] for |k| < 2^20 in float64,
 2^16 in float32, so accurate up to |x| ~ 1.6e6 / 1e5), then the fdlibm (float64) or
-Cephes (float32) minimax kernels on |r| <= pi/4. ``sincos`` is the one primitive: it
-carries a custom JVP (d(sin, cos) = (cos, -sin) dx), so autodiff (the reference
-derivatives, gradients) stays on it, and picks the polynomials on CPU and the backend's
-native sin/cos elsewhere (``lax.platform_dependent``: GPUs have fast native ones).
+Cephes (float32) minimax kernels on |r| <= pi/4. The quadrant is read from k's bits
+(``_quadrant``), not converted to an integer: reference workload, ``BatchRunner``, 32 768
+rows x 500 steps, one process, calls alternating, medians of 20: float64 1.04-1.05x the
+rate with the conversion, float32 1.02-1.06x (two pairs each). ``sincos`` is the one
+primitive: it carries a custom JVP (d(sin, cos) = (cos, -sin) dx), so autodiff (the
+reference derivatives, gradients) stays on it, and picks the polynomials on CPU and the
+backend's native sin/cos elsewhere (``lax.platform_dependent``: GPUs have fast native ones).
 ``state_sincos`` is the same function with a JVP for batched tangents, for plants.
 """
 
