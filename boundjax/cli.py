@@ -23,10 +23,12 @@ def _configure(
     """64-bit JAX on or off; ``devices`` CPU devices, XLA:CPU's loop hoisting, LLVM's
     tail folding and, with ``fusion`` (off for the jobs that differentiate), the
     multi-output fusion (``engine.batching.with_backend_options``; all before JAX starts
-    its backend); the persistent compilation cache in $XDG_CACHE_HOME/boundjax/jax (default
-    ~/.cache), so a fresh process reuses the executables of earlier runs (off:
-    ``cache=False``, i.e. ``--no-cache``, or BOUNDJAX_NO_CACHE=1)."""
-    from boundjax.engine import batching  # imports jax, does not start its backend
+    its backend); the persistent caches in $XDG_CACHE_HOME/boundjax (default ~/.cache):
+    JAX's compilation cache in ``jax/`` and the batch runners' executables in
+    ``executables/`` (``engine.executables``: no trace either), so a fresh process reuses
+    the executables of earlier runs (off: ``cache=False``, i.e. ``--no-cache``, or
+    BOUNDJAX_NO_CACHE=1)."""
+    from boundjax.engine import batching, executables  # import jax, do not start its backend
 
     flags = os.environ.get("XLA_FLAGS", "")
     if batching.DEVICE_COUNT in flags:  # the user's own count wins over --devices
@@ -38,8 +40,11 @@ def _configure(
     if cache and os.environ.get("BOUNDJAX_NO_CACHE", "0") in ("", "0"):
         root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
         jax.config.update("jax_compilation_cache_dir", os.path.join(root, "boundjax", "jax"))
+        executables.configure(os.path.join(root, "boundjax", "executables"))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # cache all
         jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    else:
+        executables.configure(None)
 
 
 def _logging(level: int) -> None:

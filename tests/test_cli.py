@@ -5,10 +5,12 @@ import os
 import subprocess
 import sys
 
+import pandas as pd
 import pytest
 
 import boundjax
 from boundjax import cli
+from boundjax.store import results
 from boundjax.store.files import StoreError
 from boundjax.store.folder import Claim
 
@@ -46,6 +48,30 @@ def test_the_command_sets_the_loop_hoisting_itself(tmp_path):
     run += ["--rows", "2", "--no-figures", "--out", str(tmp_path / "out")]
     proc = subprocess.run(run, capture_output=True, text=True, env=env)
     assert proc.returncode == 0 and "(cpu, loops hoisted)" in proc.stderr, proc.stderr
+
+
+def test_a_fresh_process_loads_the_executable_unless_the_cache_is_off(tmp_path):
+    """The executable cache sits beside JAX's under XDG_CACHE_HOME; --no-cache and
+    BOUNDJAX_NO_CACHE=1 turn both off, and the results are the same either way."""
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    env.pop("BOUNDJAX_NO_CACHE", None)
+    run = [sys.executable, "-m", "boundjax", "sweep", "sweeps/reference_workload.toml"]
+    run += ["--rows", "3", "--no-figures", "--overwrite", "--out"]
+    said, frames = [], []
+    for i, (extra, more_env) in enumerate(
+        [([], {}), ([], {}), (["--no-cache"], {}), ([], {"BOUNDJAX_NO_CACHE": "1"})]
+    ):
+        out = tmp_path / f"out{i}"
+        proc = subprocess.run(
+            [*run, str(out), *extra], capture_output=True, text=True, env={**env, **more_env}
+        )
+        assert proc.returncode == 0, proc.stderr
+        said.append("loaded from the cache" in proc.stderr)
+        frames.append(results.load(out))
+    assert said == [False, True, False, False]
+    assert len(list((tmp_path / "cache" / "boundjax" / "executables").glob("*.pickle"))) == 1
+    for f in frames[1:]:
+        pd.testing.assert_frame_equal(frames[0], f)
 
 
 @pytest.mark.parametrize("option", ["--chunk-size", "--rows", "--devices"])

@@ -42,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from boundjax.engine import executables
 from boundjax.engine.ranges import check_tree
 from boundjax.engine.simulate import Sim, check_dtype, rollout
 
@@ -429,8 +430,13 @@ class BatchRunner:
             check_vma=False,
         )
         self.options = compiler_options() if options is None else options
-        lowered = jax.jit(body).lower(*self.place(example))
-        self.compiled = lowered.compile(compiler_options=self.options or None)
+        placed = self.place(example)
+        args = [(a.shape, a.dtype.str, str(a.sharding.spec)) for a in placed]
+        structure = (self.sim, self._shared, count, rows, args, sorted(self.options.items()))
+        k = executables.key(fn, self._treedef, *structure)
+        self.compiled, self.from_cache = executables.compile(
+            k, lambda: jax.jit(body).lower(*placed), self.options or None
+        )
 
     def place(self, scn: Any) -> tuple:
         """The flat leaves on the devices: batched ones padded to ``size`` rows and split,

@@ -42,7 +42,7 @@ import numpy as np
 import pandas as pd
 
 from boundjax.config import sweep as specmod
-from boundjax.engine import batching
+from boundjax.engine import batching, executables
 
 log = logging.getLogger("boundjax.cluster")
 
@@ -120,6 +120,8 @@ def worker_env(n_workers: int, cores=None) -> dict:
     if jax.config.jax_compilation_cache_dir:  # the driver's persistent cache serves them too
         for name in CACHE_OPTIONS:
             env[name.upper()] = str(getattr(jax.config, name))
+    if executables.folder() is not None:  # and its executables
+        env[executables.ENV] = str(executables.folder())
     return env
 
 

@@ -149,7 +149,8 @@ def preflight(spec: specmod.SweepSpec, out: Path, chunk_size: int | None = None,
             runners[name] = _runner(spec, name, scn, chunk_size)
             compile_s += time.perf_counter() - t0
             if say:
-                say(f"compiled in {time.perf_counter() - t0:.1f} s ({runners[name].layout})")
+                done = "loaded from the cache" if runners[name].from_cache else "compiled"
+                say(f"{done} in {time.perf_counter() - t0:.1f} s ({runners[name].layout})")
         table = drawing.result()
     ends = table.iloc[[0, len(table) - 1]]
     for name in spec.controllers:  # the relations between fields, on drawn values

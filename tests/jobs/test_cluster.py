@@ -20,7 +20,7 @@ from test_sweep import SPEC  # noqa: E402
 
 from boundjax import cli  # noqa: E402
 from boundjax.config import sweep as spec  # noqa: E402
-from boundjax.engine import batching  # noqa: E402
+from boundjax.engine import batching, executables  # noqa: E402
 from boundjax.jobs import cluster, sweep  # noqa: E402
 from boundjax.store import results  # noqa: E402
 
@@ -254,6 +254,10 @@ def test_cli_cluster_options(tmp_path, capsys, monkeypatch):
     env = cluster.worker_env(2, cores=range(8))["XLA_FLAGS"]
     assert "device_count=4" in env and "--xla_cpu_multi_thread_eigen=false" in env
     assert batching.hoisting(env)  # the workers compile what the driver compiles
+    executables.configure(None)
+    assert executables.ENV not in cluster.worker_env(2)
+    executables.configure(tmp_path / "executables")  # the driver's executable cache
+    assert cluster.worker_env(2)[executables.ENV] == str(tmp_path / "executables")
     assert cluster.core_slots(2, [3, 1, 2, 0]) == [{0, 1}, {2, 3}]  # disjoint, in order
     assert cluster.core_slots(3, [0, 1]) == [{0}, {1}, {0}]  # more workers than cores
 
