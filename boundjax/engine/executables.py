@@ -21,7 +21,8 @@ import: how local Dask workers get the driver's) names a folder; the CLI sets
 (``--no-cache``, ``BOUNDJAX_NO_CACHE=1``).
 Entries are pickles, which run code when loaded, so the folder must be the user's own, as
 JAX's cache is. A file that does not match its checksum, or does not load, is a miss: it
-is removed and recompiled, never trusted.
+is removed and recompiled, never trusted. The folder keeps the ``KEEP`` entries used last
+(every change of the source is new keys; an entry is about 0.5 MB).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ log = logging.getLogger(__name__)
 ENV = "BOUNDJAX_EXECUTABLE_CACHE"
 _folder: Path | None = Path(os.environ[ENV]) if os.environ.get(ENV) else None
 _DIGEST = hashlib.sha256().digest_size
+KEEP = 64
 
 
 def configure(folder: str | Path | None) -> None:
@@ -139,7 +141,9 @@ def load(k: str | None):
         if hashlib.sha256(body).digest() != data[:_DIGEST]:
             raise ValueError("checksum mismatch")
         blob, in_tree, out_tree = pickle.loads(body)
-        return serialize_executable.deserialize_and_load(blob, in_tree, out_tree)
+        compiled = serialize_executable.deserialize_and_load(blob, in_tree, out_tree)
+        os.utime(path)  # used: the last to be pruned
+        return compiled
     except Exception as err:  # noqa: BLE001 - any entry that does not load is recompiled
         log.warning("executable cache: %s does not load (%s); recompiling", path, err)
         path.unlink(missing_ok=True)
@@ -190,5 +194,8 @@ def save(k: str | None, compiled) -> None:
             os.replace(tmp, _path(k))
         finally:
             Path(tmp).unlink(missing_ok=True)  # gone once renamed; a partial write's
+        entries = sorted(_folder.glob("*.pickle"), key=lambda p: p.stat().st_mtime)
+        for old in entries[:-KEEP]:
+            old.unlink(missing_ok=True)
     except Exception as err:  # noqa: BLE001 - a cache that cannot be written is no cache
         log.warning("executable cache: could not write %s (%s)", _folder, err)

@@ -55,6 +55,28 @@ def test_another_structure_is_another_entry(tmp_path):
     assert len(list(tmp_path.glob("*.pickle"))) == 2
 
 
+def test_the_folder_keeps_the_entries_used_last(tmp_path, monkeypatch):
+    batch, sim = _batch(n_steps=20)
+    executables.configure(tmp_path)
+    monkeypatch.setattr(executables, "KEEP", 2)
+
+    def run(n):  # a program per number of steps
+        return _run(sim.__class__(**{**vars(sim), "n_steps": n}), batch)[0].from_cache
+
+    entries = []
+    for n in (10, 20):
+        before = set(tmp_path.glob("*.pickle"))
+        run(n)
+        (new,) = set(tmp_path.glob("*.pickle")) - before
+        entries.append(new)
+    for age, entry in zip((100, 200), entries, strict=True):  # 10 steps' is the older
+        os.utime(entry, (age, age))
+    assert run(10)  # used now: 20 steps' is the least recently used
+    run(30)
+    assert len(list(tmp_path.glob("*.pickle"))) == 2
+    assert run(10) and not run(20)
+
+
 def test_changed_source_is_a_miss(tmp_path, monkeypatch):
     batch, sim = _batch()
     executables.configure(tmp_path)
