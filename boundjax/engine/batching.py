@@ -371,7 +371,8 @@ class BatchRunner:
     Calling it with a batch of at most ``size`` rows pads, shards, runs and returns
     ``(Metrics, Trace | None)`` on the host, cut back to the rows given. ``layout`` says
     what it compiled for ("cpu, loops hoisted", "cpu, loops thunked", or another
-    backend's name), ``options`` the XLA options it compiled with.
+    backend's name), ``options`` the XLA options it compiled with, ``from_cache`` whether
+    the executable came from ``engine.executables``' cache (where one is configured).
     """
 
     def __init__(
