@@ -56,6 +56,7 @@ def configure(folder: str | Path | None) -> None:
 
 
 def folder() -> Path | None:
+    """The folder in use, or None (off)."""
     return _folder
 
 
@@ -105,15 +106,15 @@ def key(fn, treedef, *structure) -> str | None:
     if tree is None:
         return None
     config = sorted((k, repr(v)) for k, v in jax.config.values.items() if "cache" not in k)
-    devices = [(d.platform, d.device_kind, d.id) for d in jax.devices()]
-    backend = jax.devices()[0].client
+    devices = jax.devices()
+    backend = devices[0].client
     parts = (
         source_digest(),
         jax.__version__,
         importlib.metadata.version("jaxlib"),
         backend.platform,
         backend.platform_version,
-        devices,
+        [(d.platform, d.device_kind, d.id) for d in devices],
         os.environ.get("XLA_FLAGS", ""),
         config,
         f"{fn.__module__}.{fn.__qualname__}",
