@@ -1,6 +1,8 @@
 """The persistent cache of batch executables: what it loads runs as a fresh compilation
 does, in this process and in others; what it cannot trust it recompiles."""
 
+import dataclasses
+import hashlib
 import os
 import subprocess
 import sys
@@ -15,7 +17,7 @@ from boundjax.engine import examples, executables
 from boundjax.engine.batching import BatchRunner, constant_leaves
 from boundjax.engine.plants import AffinePlant
 from boundjax.engine.pytree import replace
-from boundjax.engine.simulate import stack
+from boundjax.engine.simulate import rollout, stack
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -50,7 +52,7 @@ def test_another_structure_is_another_entry(tmp_path):
     batch, sim = _batch()
     executables.configure(tmp_path)
     _run(sim, batch)
-    runner, _ = _run(sim.__class__(**{**vars(sim), "n_steps": 150}), batch)
+    runner, _ = _run(dataclasses.replace(sim, n_steps=150), batch)
     assert not runner.from_cache  # the number of steps is part of the program
     assert len(list(tmp_path.glob("*.pickle"))) == 2
 
@@ -61,7 +63,7 @@ def test_the_folder_keeps_the_entries_used_last(tmp_path, monkeypatch):
     monkeypatch.setattr(executables, "KEEP", 2)
 
     def run(n):  # a program per number of steps
-        return _run(sim.__class__(**{**vars(sim), "n_steps": n}), batch)[0].from_cache
+        return _run(dataclasses.replace(sim, n_steps=n), batch)[0].from_cache
 
     entries = []
     for n in (10, 20):
@@ -98,8 +100,6 @@ def test_a_damaged_entry_is_recompiled_not_trusted(tmp_path, caplog, damage):
     elif damage == "truncate":
         del data[len(data) // 3 :]
     else:  # a well-formed checksum over something that is not an executable
-        import hashlib
-
         body = b"not an executable"
         data = bytearray(hashlib.sha256(body).digest() + body)
     entry.write_bytes(bytes(data))
@@ -117,6 +117,7 @@ def test_a_tree_holding_a_users_function_is_never_cached(tmp_path):
 
     plant = AffinePlant({"a": 1.0}, f, lambda x, t, p: 1.0 + 0.0 * t, order=1)
     assert executables.spelled_out(jax.tree.structure(plant)) is None
+    assert executables.key(rollout, jax.tree.structure(plant)) is None
     scn, _ = examples.example1(switching="tanh", n_steps=10)
     assert executables.spelled_out(jax.tree.structure(scn)) is not None
     assert executables.key(lambda: None, jax.tree.structure(scn)) is None  # not the package's
