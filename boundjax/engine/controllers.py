@@ -249,13 +249,18 @@ class BoundController(Controller):
     def check_relations(self, where: str) -> None:
         """gbar >= g_low; a Hurwitz surface (beta > 0, or coefficients); a gain, or every
         bound K needs; arrays of the lengths the order asks."""
-        g_low, gbar, beta = (np.asarray(v, float) for v in (self.g_low, self.gbar, self.beta))
+        g_low, gbar = (np.asarray(v, float) for v in (self.g_low, self.gbar))
         bad = ~np.isnan(gbar) & (gbar < g_low)
         if np.any(bad):
             v = float(np.atleast_1d(gbar)[np.argmax(np.atleast_1d(bad))])
             raise ValueError(
                 f"{where}.gbar = {v!r} is invalid; accepted: >= g_low (g_low <= g <= gbar)"
             )
+        self.check_surface_and_gain(where)
+
+    def check_surface_and_gain(self, where: str) -> None:
+        """A Hurwitz surface, array fields of the order's lengths, a gain or its bounds."""
+        beta = np.asarray(self.beta, float)
         n = self.order
         for field, size in (("coefficients", n - 1), ("delta_higher", n - 2), ("nu_higher", n - 2)):
             value = getattr(self, field)

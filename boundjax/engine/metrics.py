@@ -114,6 +114,21 @@ class HigherMetrics(Metrics):
         return out
 
 
+@pytree_dataclass
+class ChannelMetrics(HigherMetrics):
+    """``Metrics`` of an m-input plant (``engine.mimo_rollout``): the scalar columns on
+    norms, ``higher`` as for order n >= 3 ({} below), and ``channels``: per-channel
+    columns ``NAME_i`` (``mae_0``, ``max_abs_e_1``, ...)."""
+
+    channels: Any = None
+
+    def columns(self) -> dict:
+        out = {k: v for k, v in vars(self).items() if k not in ("higher", "channels")}
+        out.update(self.higher)
+        out.update(self.channels)
+        return out
+
+
 def higher_names(order: int) -> tuple:
     """The names ``Metrics.higher`` holds for an order-n plant (none for n <= 2)."""
     xs = tuple(f"max_abs_x{k + 1}" for k in range(2, order))
@@ -248,7 +263,9 @@ def mark_diverged(acc: Accumulator, diverged) -> Accumulator:
     return dataclasses.replace(acc, diverged=acc.diverged | diverged)
 
 
-def _holds(ok, bound, unknown):
+def holds(ok, bound, unknown):
+    """A flag: 1.0 where ``ok``, 0.0 where not, NaN where ``bound`` is NaN (not stated) or
+    ``unknown`` (a non-finite value was seen)."""
     return jnp.where(jnp.isnan(bound) | unknown, jnp.nan, jnp.where(ok, 1.0, 0.0))
 
 
@@ -302,13 +319,13 @@ def finalize(
         max_g=max_g,
         max_abs_d=acc.max_abs_d,
         max_abs_x2=max_abs_x2,
-        holds_fbar=_holds(max_abs_f <= b["fbar"], b["fbar"], unknown),
-        holds_g_low=_holds(min_g >= b["g_low"], b["g_low"], unknown),
-        holds_gbar=_holds(max_g <= b["gbar"], b["gbar"], unknown),
-        holds_eps=_holds(acc.max_abs_d <= b["eps"], b["eps"], unknown),
-        holds_nu=_holds(max_abs_x2 <= b["nu"], b["nu"], unknown),
-        holds_delta1=_holds(acc.max_abs_xd1 <= b["delta1"], b["delta1"], False),
-        holds_delta2=_holds(acc.max_abs_xd2 <= b["delta2"], b["delta2"], False),
+        holds_fbar=holds(max_abs_f <= b["fbar"], b["fbar"], unknown),
+        holds_g_low=holds(min_g >= b["g_low"], b["g_low"], unknown),
+        holds_gbar=holds(max_g <= b["gbar"], b["gbar"], unknown),
+        holds_eps=holds(acc.max_abs_d <= b["eps"], b["eps"], unknown),
+        holds_nu=holds(max_abs_x2 <= b["nu"], b["nu"], unknown),
+        holds_delta1=holds(acc.max_abs_xd1 <= b["delta1"], b["delta1"], False),
+        holds_delta2=holds(acc.max_abs_xd2 <= b["delta2"], b["delta2"], False),
         holds_gain=jnp.asarray(gain_covers, acc.n.dtype),
         loop_gain=L,
         precision_sensitive=jnp.where(jnp.isnan(L), jnp.nan, (L >= PRECISION_LOOP_GAIN) * 1.0),
@@ -322,8 +339,8 @@ def _higher(acc: Accumulator, b: dict, unknown):
     n = len(acc.xd_higher) + 2
     out = {f"max_abs_x{k + 1}": acc.x_higher[k - 2] for k in range(2, n)}
     for k in range(2, n):
-        out[f"holds_nu{k}"] = _holds(acc.x_higher[k - 2] <= b[f"nu{k}"], b[f"nu{k}"], unknown)
+        out[f"holds_nu{k}"] = holds(acc.x_higher[k - 2] <= b[f"nu{k}"], b[f"nu{k}"], unknown)
     for k in range(3, n + 1):
         m = acc.xd_higher[k - 3]
-        out[f"holds_delta{k}"] = _holds(m <= b[f"delta{k}"], b[f"delta{k}"], False)
+        out[f"holds_delta{k}"] = holds(m <= b[f"delta{k}"], b[f"delta{k}"], False)
     return out

@@ -51,6 +51,21 @@ class Sines:
         return self.offset + jnp.sum(terms)
 
 
+@pytree_dataclass
+class ChannelSines(Sines):
+    """One sum of sines per channel of an m-input plant: ``__call__(t)`` is ``[m]``.
+
+    Fields are ``[m]`` (one sine per channel) or ``[K, m]`` (K sines per channel, the
+    channel on the last axis, as ``scenario.x0``'s components are); ``offset`` is ``[m]``.
+    """
+
+    def __call__(self, t):
+        terms = jnp.asarray(self.amplitude) * fastmath.sin(
+            jnp.asarray(self.omega) * t + jnp.asarray(self.phase)
+        )
+        return self.offset + (jnp.sum(terms, axis=0) if terms.ndim == 2 else terms)
+
+
 def constant(value: Any) -> Sines:
     """The constant signal ``value``."""
     return Sines(amplitude=0.0, offset=value)

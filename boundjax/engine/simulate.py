@@ -29,9 +29,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from boundjax.engine import metrics as M
-from boundjax.engine import pairs
+from boundjax.engine import mimo_rollout, pairs
 from boundjax.engine.controllers import tracking_error
 from boundjax.engine.integrators import METHODS, integrate, rk4_step_carried
+from boundjax.engine.mimo import inputs
 from boundjax.engine.plants import f_and_g, state_rate
 from boundjax.engine.pytree import pytree_dataclass
 from boundjax.engine.ranges import ANY, NON_NEGATIVE, POSITIVE, Range, check_tree
@@ -141,11 +142,15 @@ class Scenario:
     }
 
     def check_relations(self, where: str) -> None:
-        """x0 has one entry per plant state (its last axis)."""
+        """x0 has one entry per plant state (its last axis): order x inputs."""
         order = getattr(self.plant, "order", None)
         n = np.shape(self.x0)[-1] if np.ndim(self.x0) else 1
-        if order is not None and n != order:
-            raise ValueError(f"{where}.x0 has {n} entries; accepted: {order} (the plant's order)")
+        if order is not None and n != order * inputs(self.plant):
+            m = inputs(self.plant)
+            what = "the plant's order" if m == 1 else f"order {order} x {m} inputs"
+            raise ValueError(
+                f"{where}.x0 has {n} entries; accepted: {order * m} ({what})"
+            )
 
 
 @pytree_dataclass
@@ -393,6 +398,8 @@ def rollout(sim: Sim, scn: Scenario):
     check_dtype(sim)  # at trace time: a float64 Sim never runs in float32 unsaid
     dtype = jnp.dtype(sim.dtype)
     scn = jax.tree.map(lambda a: jnp.asarray(a, dtype), scn)
+    if inputs(scn.plant) > 1:  # its own program: the SISO kernel stays as it is
+        return mimo_rollout.rollout(sim, scn, Trace)
     sample = _sample(sim, scn)
     xs0 = _split(scn.x0)
     ahead0 = _ahead(sim, scn, xs0, jnp.zeros((), dtype), None)
