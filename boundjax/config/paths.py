@@ -6,6 +6,7 @@ reports alike.
     scenario.Ts / band / transient / x_max      Scenario.Ts, ...
     scenario.x0.I (theta0 = scenario.x0.0, theta_dot0 = scenario.x0.1)   Scenario.x0[I]
     reference.K / disturbance.K / noise.K      Scenario.reference.K, ...
+    reference.C.K (channel C of a plant with m >= 2 inputs)   Scenario.reference.K[C]
     controller.K            K in every controller whose structure has it
     controllers.NAME.K      K in controller NAME (refused if its structure ignores K)
 
@@ -27,7 +28,8 @@ from typing import Any
 import numpy as np
 
 from boundjax.config import validate as v
-from boundjax.config.registry import CONTROLLERS, plant_parameters
+from boundjax.config.registry import CONTROLLERS, plant_parameters, plant_type
+from boundjax.engine.signals import Sines
 
 ALIASES = {"theta0": "scenario.x0.0", "theta_dot0": "scenario.x0.1"}
 SIGNALS = ("reference", "disturbance", "noise")
@@ -68,9 +70,11 @@ def resolve(field: str, norm: dict, order: int) -> FieldPath:
     head = parts[0]
     if head in ("controller", "controllers"):
         return _controller_path(field, canon, parts, norm)
+    inputs = plant_type(norm["plant"]).inputs
     if head == "scenario" and len(parts) == 3 and parts[1] == "x0":
-        if not parts[2].isdigit() or int(parts[2]) >= order:
-            v.fail(field, None, f"scenario.x0.I with I < {order} (the plant's order)")
+        n = order * inputs
+        if not parts[2].isdigit() or int(parts[2]) >= n:
+            v.fail(field, None, f"scenario.x0.I with I < {n} (the plant's states)")
         path = ("x0", int(parts[2]))
     elif head == "scenario" and len(parts) == 2 and parts[1] in SCENARIO_SCALARS:
         if isinstance(norm["scenario"][parts[1]], list):
@@ -78,17 +82,29 @@ def resolve(field: str, norm: dict, order: int) -> FieldPath:
         path = (parts[1],)
     elif head == "plant" and len(parts) == 2 and parts[1] in plant_parameters(norm["plant"]):
         path = ("plant", parts[1])
-    elif head in SIGNALS and len(parts) == 2 and parts[1] in norm[head]:
+    elif head in SIGNALS and len(parts) == 2 and parts[1] in Sines.RANGES:
         if isinstance(norm[head][parts[1]], list):
             v.fail(field, None, f"a scalar field of [{head}]; {parts[1]} is a sum of sines here")
+        for ch in range(inputs if inputs > 1 else 0):
+            if parts[1] in norm[head].get(str(ch), {}):
+                v.fail(field, None, f"{head}.{ch}.{parts[1]} (channel {ch} sets its own)")
         path = (head, parts[1])
+    elif head in SIGNALS and len(parts) == 3 and inputs > 1 and parts[1].isdigit():
+        ch, key = int(parts[1]), parts[2]
+        if ch >= inputs or key not in Sines.RANGES:
+            v.fail(field, None, f"{head}.C.K with C < {inputs} and K one of {list(Sines.RANGES)}")
+        table = {**norm[head], **norm[head].get(str(ch), {})}
+        if any(isinstance(x, list) for k, x in table.items() if k in Sines.RANGES):
+            v.fail(field, None, f"a channel of one sine; channel {ch} of [{head}] is a sum")
+        path = (head, key, ch)
     else:
         v.fail(
             field,
             None,
             "section.name: controller.K, controllers.NAME.K, plant.K, scenario.Ts, "
             "scenario.band, scenario.transient, scenario.x0.I, theta0, theta_dot0, "
-            "reference.K, disturbance.K, noise.K (K a key of that table)",
+            "reference.K, disturbance.K, noise.K (K a key of that table; reference.C.K "
+            "for channel C of a plant with several inputs)",
         )
     return FieldPath(field, canon, tuple((n, path) for n in names), shared=True)
 

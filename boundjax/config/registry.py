@@ -25,7 +25,7 @@ import numpy as np
 
 from boundjax.config import plantfile
 from boundjax.config import validate as v
-from boundjax.engine import library
+from boundjax.engine import library, mimo
 from boundjax.engine.afc import AFC, BASES, ERROR_SIGNS, G_HAT_MODES
 from boundjax.engine.controllers import MAX_ORDER, BoundController, Sat, Sign, Tanh
 from boundjax.engine.plants import CartPole, FirstOrderExample
@@ -63,6 +63,10 @@ class PlantType:
     def order(self) -> int:
         return self.cls.order
 
+    @property
+    def inputs(self) -> int:
+        return mimo.inputs(self.cls)
+
     def defaults(self) -> dict:
         return numeric_fields(self.cls)
 
@@ -80,12 +84,13 @@ class PlantType:
 PLANTS = {
     "cartpole": PlantType("cartpole", CartPole),
     "first_order": PlantType("first_order", FirstOrderExample),
-    # the plant library (``engine.library``): single-input plants of orders 2 to 4
+    # the plant library (``engine.library``): single-input plants of orders 2 to 4, the arm
     "dc_motor": PlantType("dc_motor", library.DCMotor),
     "maglev": PlantType("maglev", library.MagneticLevitation),
     "flexible_joint": PlantType("flexible_joint", library.FlexibleJointArm),
     "duffing": PlantType("duffing", library.Duffing),
     "van_der_pol": PlantType("van_der_pol", library.VanDerPol),
+    "two_link_arm": PlantType("two_link_arm", library.TwoLinkArm),
 }
 PYTHON = "python"  # type = "python": a plant class from the user's file (``plantfile``)
 SOURCE_KEYS = ("source", "source_text")  # a python plant's keys beside its parameters
@@ -121,7 +126,7 @@ class ControllerType:
     options: dict[str, tuple]  # string keys -> accepted values
     required: tuple = ()  # numeric keys without a default
 
-    def defaults(self, order: int = 2) -> dict:
+    def defaults(self, order: int = 2, inputs: int = 1) -> dict:
         """Every key of an order-``order`` plant's table with its default."""
         raise NotImplementedError
 
@@ -132,17 +137,21 @@ class ControllerType:
     def range(self, key: str, cfg: dict) -> v.Range:
         raise NotImplementedError
 
-    def build(self, cfg: dict, order: int):
+    def build(self, cfg: dict, order: int, inputs: int = 1):
         raise NotImplementedError
 
-    def parse(self, where: str, given: dict, order: int) -> dict:
+    def choices(self, inputs: int) -> dict:
+        """The string keys of a table for a plant with ``inputs`` inputs -> accepted values."""
+        return self.options
+
+    def parse(self, where: str, given: dict, order: int, inputs: int = 1) -> dict:
         """The normalised table: defaults filled, every value checked."""
-        defaults = self.defaults(order)
+        defaults = self.defaults(order, inputs)
         cfg = v.table(where, given, defaults)
-        for key, accepted in self.options.items():
+        for key, accepted in self.choices(inputs).items():
             v.choice(f"{where}.{key}", cfg[key], accepted)
         for key, value in cfg.items():
-            if key in self.options:
+            if key in self.choices(inputs):
                 continue
             if value is REQUIRED:
                 if key in self.required:
@@ -150,11 +159,14 @@ class ControllerType:
                 continue
             if _is_nan(value) and _is_nan(defaults[key]):
                 continue  # a bound left unstated
-            if isinstance(value, list):
+            if isinstance(value, list) and value and isinstance(value[0], list):  # a matrix
+                for i, row in enumerate(value):
+                    v.numbers(f"{where}.{key}[{i}]", row, self.range(key, cfg))
+            elif isinstance(value, list):
                 v.numbers(f"{where}.{key}", value, self.range(key, cfg))
             else:
                 v.number(f"{where}.{key}", value, self.range(key, cfg))
-        relations = getattr(self.build(cfg, order), "check_relations", None)
+        relations = getattr(self.build(cfg, order, inputs), "check_relations", None)
         if relations is not None:
             try:
                 relations(where)
@@ -175,12 +187,17 @@ class BoundType(ControllerType):
     required = ("alpha", "g_low")
     ARRAYS = ("coefficients", "delta_higher", "nu_higher")  # spelled out as the keys below
 
-    def defaults(self, order: int = 2) -> dict:
+    def choices(self, inputs: int) -> dict:
+        return {**self.options, "law": mimo.LAWS} if inputs > 1 else self.options
+
+    def defaults(self, order: int = 2, inputs: int = 1) -> dict:
         skip = ("switching", *self.ARRAYS)
         out = {k: d for k, d in numeric_fields(BoundController).items() if k not in skip}
         out["surface"] = REQUIRED  # not given: (d/dt + beta)^(n-1)
         out.update({key: math.nan for key in self.higher_keys(order)})
         out["switching"] = "sign"
+        if inputs > 1:
+            out["law"] = mimo.LAWS[0]
         for cls in SWITCHINGS.values():
             out.update(numeric_fields(cls))
         return out
@@ -217,19 +234,21 @@ class BoundType(ControllerType):
             return BoundController.RANGES["delta_higher"]
         return BoundController.RANGES[key]
 
-    def parse(self, where: str, given: dict, order: int) -> dict:
+    def parse(self, where: str, given: dict, order: int, inputs: int = 1) -> dict:
+        if isinstance(given, dict) and inputs > 1:
+            _check_shapes(where, given, inputs)
         if isinstance(given, dict) and given.get("surface") is not None:
             c = given["surface"]
             if not (isinstance(c, list) and len(c) == order - 1):
                 v.fail(f"{where}.surface", c, f"a list of {order - 1} numbers [c_0..c_{order - 2}]")
             if "beta" in given:
                 v.fail(f"{where}.beta", given["beta"], "beta or surface, not both")
-        cfg = super().parse(where, given, order)
+        cfg = super().parse(where, given, order, inputs)
         if cfg["surface"] is None:  # not given: the normalised table (and digest) as without it
             del cfg["surface"]
         return cfg
 
-    def build(self, cfg: dict, order: int) -> BoundController:
+    def build(self, cfg: dict, order: int, inputs: int = 1) -> BoundController:
         sw = SWITCHINGS[cfg["switching"]]
         switching = sw(**{k: cfg[k] for k in numeric_fields(sw)})
         skip = ("switching", "gain", *self.ARRAYS)
@@ -242,13 +261,19 @@ class BoundType(ControllerType):
             for name in ("delta_higher", "nu_higher")
         }
         surface = cfg.get("surface")
-        return BoundController(
+        cls, extra = BoundController, {}
+        if inputs > 1:  # lists (componentwise entries) as arrays
+            cls = LAW_CLASSES[cfg["law"]]
+            fields = {k: _leaf(x) for k, x in fields.items()}
+            extra = {"inputs": inputs}
+        return cls(
             **fields,
-            gain=cfg["gain"],
+            gain=_leaf(cfg["gain"]),
             switching=switching,
             coefficients=None if surface is None else np.asarray(surface, float),
             **arrays,
             order=order,
+            **extra,
         )
 
 
@@ -261,7 +286,7 @@ class AFCType(ControllerType):
     # The vector fields with distinct entries (gains k, P, b, centres) stay at the paper's.
     SCALARS = ("gamma1", "gamma2", "sigma1", "sigma2", "g_min", "w_g_min", "w_g0")
 
-    def defaults(self, order: int = 2) -> dict:
+    def defaults(self, order: int = 2, inputs: int = 1) -> dict:
         fields = numeric_fields(AFC)
         out = {k: float(np.ravel(fields[k])[0]) for k in self.SCALARS}
         base = AFC()
@@ -274,19 +299,51 @@ class AFCType(ControllerType):
     def range(self, key: str, cfg: dict) -> v.Range:
         return AFC.RANGES[key]
 
-    def parse(self, where: str, given: dict, order: int) -> dict:
+    def parse(self, where: str, given: dict, order: int, inputs: int = 1) -> dict:
+        if inputs > 1:
+            v.fail(f"{where}.type", "afc", f"'bound' for a plant with {inputs} inputs (the AFC "
+                   "of eqs. (29)-(34) is single-input)")  # fmt: skip
         if order != 2:
             v.fail(f"{where}.type", "afc", f"'bound' for an order-{order} plant (the AFC of "
                    "eqs. (29)-(34) is written for order 2)")  # fmt: skip
         return super().parse(where, given, order)
 
-    def build(self, cfg: dict, order: int) -> AFC:
+    def build(self, cfg: dict, order: int, inputs: int = 1) -> AFC:
         base = AFC()
         values = {}
         for k in self.SCALARS:
             default = np.asarray(getattr(base, k), float)
             values[k] = np.full(default.shape, cfg[k]) if default.ndim else cfg[k]
         return AFC(**values, **{k: cfg[k] for k in self.options})
+
+
+LAW_CLASSES = {
+    "unit_vector": mimo.UnitVectorController,
+    "componentwise": mimo.ComponentwiseController,
+}
+# Keys that the componentwise law takes per channel ([m]) or per entry of G (gbar: [m, m]).
+ENTRY_KEYS = {"fbar": 1, "g_low": 1, "gain": 1, "gbar": 2}
+
+
+def _leaf(value):
+    """A list (a componentwise bound) as an array; anything else as it is."""
+    return np.asarray(value, float) if isinstance(value, list) else value
+
+
+def _check_shapes(where: str, given: dict, m: int) -> None:
+    """Lists only where the componentwise law takes them, of the plant's shapes."""
+    law = given.get("law", mimo.LAWS[0])
+    for key, value in given.items():
+        if not isinstance(value, list) or key == "surface":
+            continue
+        if law != "componentwise" or key not in ENTRY_KEYS:
+            v.fail(f"{where}.{key}", value, "a number (lists: fbar, g_low, gain [m] and gbar "
+                   "[m, m] of law = 'componentwise')")  # fmt: skip
+        shape = np.shape(value)
+        want = (m,) * ENTRY_KEYS[key]
+        if shape != want:
+            v.fail(f"{where}.{key}", value, f"a number or a list of shape {list(want)} "
+                   f"({m} inputs)")  # fmt: skip
 
 
 CONTROLLERS = {"bound": BoundType(), "afc": AFCType()}

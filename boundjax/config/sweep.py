@@ -55,7 +55,7 @@ from boundjax.config.registry import (
 )
 from boundjax.engine.integrators import METHODS
 from boundjax.engine.ranges import check_tree
-from boundjax.engine.signals import Sines
+from boundjax.engine.signals import ChannelSines, Sines
 from boundjax.engine.simulate import DTYPES, MODES, Scenario, Sim
 
 DESIGNS = ("random", "lhs", "sobol")
@@ -145,6 +145,10 @@ class SweepSpec:
     @property
     def order(self) -> int:
         return plant_type(self.raw["plant"]).order
+
+    @property
+    def inputs(self) -> int:
+        return plant_type(self.raw["plant"]).inputs
 
     def controller_type(self, name: str) -> str:
         return self.raw["controllers"][name]["type"]
@@ -236,16 +240,9 @@ def parse(raw: dict, extra: tuple = ()) -> SweepSpec:
     ptype = plant_type(raw["plant"])
     source = {k: raw["plant"][k] for k in SOURCE_KEYS if k in raw["plant"]}
     plant = {"type": ptype.name, **source, **ptype.parse("plant", plant_parameters(raw["plant"]))}
-    scenario = _scenario(raw["scenario"], ptype.order)
-    controllers = _controllers(raw["controllers"], ptype.order)
-    signals = {}
-    for sec in paths.SIGNALS:
-        signals[sec] = v.table(sec, raw.get(sec, {}), SINE_KEYS)
-        for k, val in signals[sec].items():
-            v.numbers(f"{sec}.{k}", val, Sines.RANGES[k])
-        lists = {k: len(val) for k, val in signals[sec].items() if isinstance(val, list)}
-        if len(set(lists.values())) > 1:  # one entry per sine in every list
-            v.fail(sec, lists, "lists of one common length (one entry per sine), or numbers")
+    scenario = _scenario(raw["scenario"], ptype.order * ptype.inputs)
+    controllers = _controllers(raw["controllers"], ptype.order, ptype.inputs)
+    signals = {sec: _signal(sec, raw.get(sec, {}), ptype.inputs) for sec in paths.SIGNALS}
     norm = {"sweep": sweep, "sim": sim_cfg, "scenario": scenario, "plant": plant}
     norm.update(controllers=controllers, **signals)
     axes = _axes(raw.get("axes", {}), norm, ptype.order)
@@ -353,11 +350,45 @@ def _sim(given: dict) -> tuple[dict, Sim]:
         raise v.SpecError(str(err).replace("Sim.", "sim.")) from None
 
 
+def _signal(sec: str, given: Any, inputs: int) -> dict:
+    """A ``[reference]``-like table: sums of sines; for a plant with m >= 2 inputs it
+    applies to every channel alike, and tables ``[SEC.0]``, ``[SEC.1]``, ... change the
+    keys they give for their channel."""
+    if not isinstance(given, dict):
+        v.fail(sec, given, "a table of sines (amplitude, omega, phase, offset)")
+    channels = [str(i) for i in range(inputs)] if inputs > 1 else []
+    base = {k: val for k, val in given.items() if k not in channels}
+    out = v.table(sec, base, SINE_KEYS)
+    tables = {sec: out}
+    for ch in channels:
+        if ch in given:
+            if not isinstance(given[ch], dict):
+                v.fail(f"{sec}.{ch}", given[ch], "a table of sines for channel " + ch)
+            v.check_keys(f"{sec}.{ch}", given[ch], SINE_KEYS)
+            out[ch] = dict(given[ch])
+            tables[f"{sec}.{ch}"] = {**{k: x for k, x in out.items() if k not in channels},
+                                     **out[ch]}  # fmt: skip
+    for where, table in tables.items():
+        for k, val in table.items():
+            if k not in channels:
+                v.numbers(f"{where}.{k}", val, Sines.RANGES[k])
+        lists = {k: len(val) for k, val in table.items() if isinstance(val, list)}
+        if len(set(lists.values())) > 1:  # one entry per sine in every list
+            v.fail(where, lists, "lists of one common length (one entry per sine), or numbers")
+    return out
+
+
+def channel_table(table: dict, channel: int) -> dict:
+    """The sines of one channel: a signal table's keys with its ``[SEC.K]`` table's."""
+    base = {k: val for k, val in table.items() if k in SINE_KEYS}
+    return {**base, **table.get(str(channel), {})}
+
+
 def _scenario(given: dict, order: int) -> dict:
     cfg = v.table("scenario", given, SCENARIO_KEYS, required=("Ts", "x0"))
     x0 = cfg["x0"]
     if not isinstance(x0, list) or len(x0) != order:
-        v.fail("scenario.x0", x0, f"a list of {order} numbers (the plant's order)")
+        v.fail("scenario.x0", x0, f"a list of {order} numbers (order x inputs of the plant)")
     for k, val in cfg.items():
         v.numbers(f"scenario.{k}", val, Scenario.RANGES[k])
     if isinstance(cfg["x_max"], list) and len(cfg["x_max"]) != order:
@@ -365,7 +396,7 @@ def _scenario(given: dict, order: int) -> dict:
     return cfg
 
 
-def _controllers(given: Any, order: int) -> dict:
+def _controllers(given: Any, order: int, inputs: int = 1) -> dict:
     if not isinstance(given, dict) or not given:
         v.fail("controllers", given, "one or more [controllers.NAME] tables")
     out = {}
@@ -375,7 +406,8 @@ def _controllers(given: Any, order: int) -> dict:
         if not isinstance(cfg, dict):
             v.fail(where, cfg, "a table")
         ctype = v.choice(f"{where}.type", cfg.get("type", "bound"), tuple(CONTROLLERS))
-        out[name] = {"type": ctype, **CONTROLLERS[ctype].parse(where, _without(cfg, "type"), order)}
+        parsed = CONTROLLERS[ctype].parse(where, _without(cfg, "type"), order, inputs)
+        out[name] = {"type": ctype, **parsed}
     return out
 
 
@@ -391,11 +423,31 @@ def _nominal(norm: dict, name: str) -> Scenario:
 
     return Scenario(
         plant=ptype.build(plant_parameters(norm["plant"])),
-        controller=CONTROLLERS[cfg["type"]].build(_without(cfg, "type"), ptype.order),
+        controller=CONTROLLERS[cfg["type"]].build(_without(cfg, "type"), ptype.order, ptype.inputs),
         x0=leaf(sc["x0"]),
-        **{s: Sines(**{k: leaf(x) for k, x in norm[s].items()}) for s in paths.SIGNALS},
+        **{s: _sines(norm[s], ptype.inputs) for s in paths.SIGNALS},
         **{k: leaf(sc[k]) for k in paths.SCENARIO_SCALARS},
     )
+
+
+def _sines(table: dict, inputs: int):
+    """A signal table as ``Sines`` (one input) or ``ChannelSines``: every field ``[m]``,
+    or ``[K, m]`` where a channel sums K sines (channels with fewer get zero terms)."""
+    if inputs == 1:
+        return Sines(**{k: np.asarray(x, float) if isinstance(x, list) else x
+                        for k, x in table.items()})  # fmt: skip
+    per = [channel_table(table, i) for i in range(inputs)]
+    own = [max([len(x) for x in c.values() if isinstance(x, list)] or [1]) for c in per]
+    terms = max(own)
+    fields = {}
+    for k in ("amplitude", "omega", "phase"):  # each channel's K_c sines, zero terms after
+        cols = [np.r_[np.broadcast_to(np.asarray(c[k], float), (n,)), np.zeros(terms - n)]
+                for c, n in zip(per, own, strict=True)]  # fmt: skip
+        fields[k] = np.stack(cols, axis=-1)  # [K, m]
+    if terms == 1:
+        fields = {k: x[0] for k, x in fields.items()}
+    offsets = np.array([float(np.sum(c["offset"])) for c in per])
+    return ChannelSines(**{**fields, "offset": offsets})
 
 
 # --- axes -------------------------------------------------------------------------------
