@@ -4,8 +4,9 @@ NAME is a class in FILE.py (a path relative to the spec file): a frozen dataclas
 numeric fields, each with a default, are the plant's parameters (spec keys of ``[plant]``
 and sweepable axes ``plant.FIELD``), with a class attribute ``order`` and methods
 ``f(self, x, t)`` and ``g(self, x, t)`` written with ``jax.numpy`` for ONE trajectory
-(``x: [order]``, scalars out); optionally ``fg`` sharing work, ``RANGES``, ``STATES``,
-``UNITS``, ``INPUT_UNITS`` and ``PARAM_UNITS``. An example::
+(``x: [order]``, scalars out; with ``inputs = m >= 2``, ``x: [order m]`` stacked by
+derivative, x[k m + i] = y_i^(k), f ``[m]`` and g ``[m, m]``); optionally ``fg`` sharing
+work, ``RANGES``, ``STATES``, ``UNITS``, ``INPUT_UNITS`` and ``PARAM_UNITS``. An example::
 
     import dataclasses
     import jax.numpy as jnp
@@ -48,6 +49,7 @@ from boundjax.config import validate as v
 from boundjax.engine.controllers import MAX_ORDER
 from boundjax.engine.plants import plant_class
 
+MAX_INPUTS = 8  # the widest G a plant from a file declares (inputs = m: G is [m, m])
 MODULE_PREFIX = "boundjax.plant_files"  # the executable cache keys package modules only
 
 
@@ -123,6 +125,9 @@ def _check_class(cls: type, where: str) -> None:
     order = getattr(cls, "order", None)
     if not (isinstance(order, int) and not isinstance(order, bool) and 1 <= order <= MAX_ORDER):
         v.fail(f"{where}.order", order, f"a class attribute order = 1..{MAX_ORDER}")
+    m = getattr(cls, "inputs", 1)
+    if not (isinstance(m, int) and not isinstance(m, bool) and 1 <= m <= MAX_INPUTS):
+        v.fail(f"{where}.inputs", m, f"a class attribute inputs = 1..{MAX_INPUTS} (default 1)")
     for method in ("f", "g"):
         if not callable(getattr(cls, method, None)):
             v.fail(where, cls.__name__, f"a method {method}(self, x, t)")
@@ -137,10 +142,10 @@ def _check_class(cls: type, where: str) -> None:
     for attr in ("STATES", "UNITS"):
         names = getattr(cls, attr, None)
         if names is not None and (
-            not isinstance(names, (tuple, list)) or len(names) != order
+            not isinstance(names, (tuple, list)) or len(names) != order * m
             or not all(isinstance(n, str) for n in names)
         ):  # fmt: skip
-            v.fail(f"{where}.{attr}", names, f"{order} strings, one per state")
+            v.fail(f"{where}.{attr}", names, f"{order * m} strings, one per state")
 
 
 def _check_functions(plant, where: str, file: str) -> None:
@@ -152,7 +157,9 @@ def _check_functions(plant, where: str, file: str) -> None:
     import jax
     import numpy as np
 
-    n = plant.order
+    m = getattr(plant, "inputs", 1)
+    n = plant.order * m
+    shapes = {"f": (), "g": ()} if m == 1 else {"f": (m,), "g": (m, m)}
     for x in (np.zeros(n), np.full(n, 0.5)):
         try:
             out = jax.make_jaxpr(
@@ -165,8 +172,9 @@ def _check_functions(plant, where: str, file: str) -> None:
         except Exception as err:  # the user's f or g fails on a state of the right length
             raise v.SpecError(f"{where}: f or g fails on x: [{n}]: {_where(err, file)}") from None
         for name, aval in zip(("f", "g"), out.out_avals, strict=True):
-            if aval.shape != ():
-                v.fail(f"{where}.{name}", f"shape {aval.shape}", "a scalar, shape ()")
+            if aval.shape != shapes[name]:
+                want = "a scalar, shape ()" if m == 1 else f"shape {shapes[name]} ({m} inputs)"
+                v.fail(f"{where}.{name}", f"shape {aval.shape}", want)
             if not np.issubdtype(aval.dtype, np.floating):
                 v.fail(f"{where}.{name}", f"dtype {aval.dtype}", "a float")
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from boundjax.config import plantfile
 from boundjax.config import validate as v
-from boundjax.engine import library, mimo
+from boundjax.engine import library, mimo, plants
 from boundjax.engine.afc import AFC, BASES, ERROR_SIGNS, G_HAT_MODES
 from boundjax.engine.controllers import MAX_ORDER, BoundController, Sat, Sign, Tanh
 from boundjax.engine.plants import CartPole, FirstOrderExample
@@ -65,7 +65,7 @@ class PlantType:
 
     @property
     def inputs(self) -> int:
-        return mimo.inputs(self.cls)
+        return plants.inputs(self.cls)
 
     def defaults(self) -> dict:
         return numeric_fields(self.cls)

@@ -32,11 +32,6 @@ from boundjax.engine.ranges import STATED_NON_NEGATIVE, STATED_POSITIVE, Range
 LAWS = ("unit_vector", "componentwise")
 
 
-def inputs(plant) -> int:
-    """The number of inputs m of a plant (``inputs``; 1 where it states none)."""
-    return int(getattr(plant, "inputs", 1))
-
-
 def channel_errors(x, ref, m: int, order: int) -> tuple:
     """``e[k][i] = x[k m + i] - x_{d,i}^(k)`` for k < order (``ref[k]``: ``[m]``)."""
     return tuple(tuple(x[k * m + i] - ref[k][i] for i in range(m)) for k in range(order))

@@ -25,8 +25,8 @@ import jax.numpy as jnp
 
 from boundjax.engine import metrics as M
 from boundjax.engine.integrators import integrate
-from boundjax.engine.mimo import channel_errors, inputs, norm2
-from boundjax.engine.plants import f_and_g
+from boundjax.engine.mimo import channel_errors, norm2
+from boundjax.engine.plants import f_and_g, inputs
 from boundjax.engine.signals import derivatives
 
 INF = jnp.inf

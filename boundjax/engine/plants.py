@@ -152,16 +152,27 @@ def _prime(name: str, k: int) -> str:
     return name + "'" * k if k < 4 else f"{name}^({k})"
 
 
+def inputs(plant) -> int:
+    """The number of inputs m of a plant (``inputs``; 1 where it states none)."""
+    return int(getattr(plant, "inputs", 1))
+
+
 def state_names(plant) -> tuple:
-    """One name per state component: ``STATES``, or y, y', y'', ..."""
+    """One name per state component: ``STATES``, or y, y', y'', ... (m inputs: y1, y2,
+    ..., y1', y2', ..., stacked by derivative)."""
     given = getattr(plant, "STATES", None)
-    return tuple(given) if given else tuple(_prime("y", k) for k in range(plant.order))
+    if given:
+        return tuple(given)
+    m = inputs(plant)
+    if m == 1:
+        return tuple(_prime("y", k) for k in range(plant.order))
+    return tuple(_prime(f"y{i + 1}", k) for k in range(plant.order) for i in range(m))
 
 
 def state_units(plant) -> tuple:
     """One unit per state component: ``UNITS``, or "" each."""
     given = getattr(plant, "UNITS", None)
-    return tuple(given) if given else ("",) * plant.order
+    return tuple(given) if given else ("",) * (plant.order * inputs(plant))
 
 
 def input_unit(plant) -> str:

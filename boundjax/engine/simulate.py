@@ -32,8 +32,7 @@ from boundjax.engine import metrics as M
 from boundjax.engine import mimo_rollout, pairs
 from boundjax.engine.controllers import tracking_error
 from boundjax.engine.integrators import METHODS, integrate, rk4_step_carried
-from boundjax.engine.mimo import inputs
-from boundjax.engine.plants import f_and_g, state_rate
+from boundjax.engine.plants import f_and_g, inputs, state_rate
 from boundjax.engine.pytree import pytree_dataclass
 from boundjax.engine.ranges import ANY, NON_NEGATIVE, POSITIVE, Range, check_tree
 from boundjax.engine.signals import Sines, derivatives

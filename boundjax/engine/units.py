@@ -87,7 +87,8 @@ def field_unit(canonical: str, plant) -> str:
         return {"Ts": "s", "transient": "s", "band": e}.get(key, "")
     if section in ("reference", "disturbance", "noise"):
         amp = {"reference": e, "disturbance": p["u"], "noise": e}[section]
-        return {"omega": "rad/s", "phase": "rad", "amplitude": amp, "offset": amp}.get(key, "")
+        leaf = key.rsplit(".", 1)[-1]  # reference.C.K: channel C's K
+        return {"omega": "rad/s", "phase": "rad", "amplitude": amp, "offset": amp}.get(leaf, "")
     leaf = key.rsplit(".", 1)[-1]
     return {"beta": "1/s", "Ts": "s"}.get(leaf, "")
 
