@@ -1,20 +1,27 @@
-"""Trajectory-steps per second of boundjax on a third-order plant against its peers.
+"""Trajectory-steps per second of boundjax on plants beyond the paper's, against peers.
 
-    python benchmarks/higher.py                     # 10^5 rows x 2000 steps, both dtypes
-    python benchmarks/higher.py --rows 20000 --steps 500 --dtypes float64
+    python benchmarks/higher.py                     # both plants, 10^5 rows x 2000 steps
+    python benchmarks/higher.py --plants arm --rows 20000 --steps 500 --dtypes float64
 
-The workload: the DC motor position loop (order 3, ``engine.library.DCMotor``) under the
-order-n bounds-based law, s = (d/dt + beta)^2 e, u = -(alpha |s| + K) / g_low tanh(q s),
-sampled, one RK4 step per sample, the rows of ``peers_higher.draw_motor`` (every motor
-constant within +-20 %, x_d and d sines). In one process, interleaved repeats (best of
-``--repeats``, compile apart):
+The workloads (``--plants``), sampled, one RK4 step per sample:
+
+  motor  the DC motor position loop (order 3, ``engine.library.DCMotor``) under the
+         order-n bounds-based law, s = (d/dt + beta)^2 e, u = -(alpha |s| + K) / g_low
+         tanh(q s), the rows of ``peers_higher.draw_motor`` (every motor constant within
+         +-20 %, x_d and d sines)
+  arm    the two-link arm (two inputs, ``engine.library.TwoLinkArm``) under the
+         unit-vector law, u = -(alpha ||s|| + K) / g_low tanh(q ||s||) s / ||s||, the rows
+         of ``peers_higher.draw_arm`` (every link constant within +-10 %, per joint x_d
+         and d sines)
+
+In one process, interleaved repeats (best of ``--repeats``, compile apart):
 
   engine       boundjax's kernel through ``engine.batching.BatchRunner`` (as ``sweep``
-               runs it), the library's ``DCMotor``
-  engine_file  the same with the plant class from a user's file (``sweeps/plants/motor.py``,
+               runs it), the library's plant
+  engine_file  the motor with the plant class from a user's file (``sweeps/plants/motor.py``,
                loaded by ``config.plantfile`` as a spec's ``type = "python"`` is)
-  numpy        NumPy, vectorized over the batch (``peers_higher.run_numpy_motor``)
-  numba        Numba, prange over rows (``peers_higher.run_numba_motor``, straightforward)
+  numpy        NumPy, vectorized over the batch (``peers_higher.run_numpy_*``)
+  numba        Numba, prange over rows (``peers_higher.run_numba_*``, straightforward)
 
 Every implementation's metrics are checked against the engine's on the same rows before
 anything is timed. Prints a table: rate, ratio engine / best peer, engine_file / engine.
@@ -65,13 +72,47 @@ def motor_scenario(p: dict, file_plant: bool = False):
     return jax.tree.map(lambda a: a if np.ndim(a) else np.full(B, a, p["Ts"].dtype), scn)
 
 
-def engine(p: dict, steps: int, dtype: str, file_plant: bool = False):
+def arm_scenario(p: dict):
+    """The batched ``Scenario`` of ``draw_arm``'s rows (every leaf ``[B]`` or ``[B, 2]``)."""
+    import jax
+
+    from boundjax.engine import library
+    from boundjax.engine.controllers import Tanh
+    from boundjax.engine.mimo import UnitVectorController
+    from boundjax.engine.signals import ChannelSines
+    from boundjax.engine.simulate import Scenario
+
+    def pair(name):
+        return np.stack([p[f"{name.format(j)}"] for j in (1, 2)], axis=-1)
+
+    def sines(kind):
+        return ChannelSines(*(pair(kind + "{}_" + k) for k in ("amp", "omega", "phase", "offset")))
+
+    plant = library.TwoLinkArm(
+        **{k: p[k] for k in ("m1", "m2", "l1", "lc1", "lc2", "I1", "I2", "a")}
+    )
+    ctrl = UnitVectorController(
+        alpha=p["alpha"], beta=p["beta"], g_low=p["g_low"], gain=p["K"],
+        switching=Tanh(p["q"]), order=2, inputs=2,
+    )  # fmt: skip
+    scn = Scenario(
+        plant=plant, controller=ctrl, reference=sines("xd"),
+        x0=np.stack([p[f"x0_{i}"] for i in range(4)], axis=-1), Ts=p["Ts"],
+        disturbance=sines("d"), noise=ChannelSines(*(np.zeros_like(pair("d{}_amp")),) * 4),
+        x_max=p["x_max"],
+    )  # fmt: skip
+    B = len(p["Ts"])
+    return jax.tree.map(lambda a: a if np.ndim(a) else np.full(B, a, p["Ts"].dtype), scn)
+
+
+def engine(p: dict, steps: int, dtype: str, file_plant: bool = False, plant: str = "motor"):
     """A zero-argument call running the engine on ``p``'s rows, and its compile time."""
     import jax
 
     from boundjax.engine.simulate import Sim
 
-    bj = W.Boundjax(motor_scenario(p, file_plant), Sim(steps, integrator="rk4", dtype=dtype))
+    scn = arm_scenario(p) if plant == "arm" else motor_scenario(p, file_plant)
+    bj = W.Boundjax(scn, Sim(steps, integrator="rk4", dtype=dtype))
 
     def call() -> dict:
         metrics = jax.device_get(bj.runner.run_placed(bj.scn)[0])
@@ -80,25 +121,29 @@ def engine(p: dict, steps: int, dtype: str, file_plant: bool = False):
     return call, bj.compile_s
 
 
-def calls(p: dict, steps: int, dtype: str, impls) -> tuple:
+def calls(p: dict, steps: int, dtype: str, impls, plant: str = "motor") -> tuple:
     """``({impl: call}, {impl: compile_s})`` on the same rows."""
+    draw, run_numpy, run_numba, params = P.PLANTS[plant]
     out, comp = {}, {}
     for name in impls:
         if name.startswith("engine"):
-            out[name], comp[name] = engine(p, steps, dtype, file_plant=name == "engine_file")
+            if name == "engine_file" and plant != "motor":
+                continue  # the shipped user file is the motor's
+            out[name], comp[name] = engine(p, steps, dtype, name == "engine_file", plant)
         elif name == "numpy":
-            out[name] = lambda: P.run_numpy_motor(p, steps)
+            out[name] = lambda: run_numpy(p, steps)
         else:
-            packed = P.pack(p, P.MOTOR_PARAMS)
+            packed = P.pack(p, params)
             t0 = time.perf_counter()
-            P.run_numba_motor(P.pack(P.draw_motor(2, dtype), P.MOTOR_PARAMS), 2)
+            run_numba(P.pack(draw(2, dtype), params), 2)
             comp[name] = time.perf_counter() - t0
-            out[name] = lambda packed=packed: P.run_numba_motor(packed, steps)
+            out[name] = lambda packed=packed: run_numba(packed, steps)
     return out, comp
 
 
 def main(argv=None) -> list:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--plants", nargs="+", default=["motor", "arm"], choices=list(P.PLANTS))
     ap.add_argument("--rows", type=int, default=100_000)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--dtypes", nargs="+", default=["float32", "float64"])
@@ -110,32 +155,35 @@ def main(argv=None) -> list:
     import jax
 
     rows = []
-    for dtype in args.dtypes:
-        small = P.draw_motor(256, dtype, seed=1)
-        check, _ = calls(small, 300, dtype, args.impls)
-        ref = check["engine"]()
-        for name, call in check.items():
-            if name != "engine":
-                P.agree(call(), ref, dtype, f"{name} vs engine")
-        p = P.draw_motor(args.rows, dtype)
-        timed, comp = calls(p, args.steps, dtype, args.impls)
-        best = dict.fromkeys(timed, math.inf)
-        for _ in range(args.repeats):
-            for name, call in timed.items():
-                t0 = time.perf_counter()
-                call()
-                best[name] = min(best[name], time.perf_counter() - t0)
-        rate = {k: args.rows * args.steps / v for k, v in best.items()}
-        peers = [rate[k] for k in ("numpy", "numba") if k in rate]
-        for name in timed:
-            rows.append({
-                "dtype": dtype, "impl": name, "rows": args.rows, "steps": args.steps,
-                "best_s": best[name], "Mtraj_steps_per_s": rate[name] / 1e6,
-                "vs_best_peer": rate[name] / max(peers) if peers else math.nan,
-                "compile_s": comp.get(name, math.nan),
-            })  # fmt: skip
+    for plant in args.plants:
+        draw = P.PLANTS[plant][0]
+        for dtype in args.dtypes:
+            small = draw(256, dtype, seed=1)
+            check, _ = calls(small, 300, dtype, args.impls, plant)
+            ref = check["engine"]()
+            for name, call in check.items():
+                if name != "engine":
+                    P.agree(call(), ref, dtype, f"{plant}: {name} vs engine")
+            p = draw(args.rows, dtype)
+            timed, comp = calls(p, args.steps, dtype, args.impls, plant)
+            best = dict.fromkeys(timed, math.inf)
+            for _ in range(args.repeats):
+                for name, call in timed.items():
+                    t0 = time.perf_counter()
+                    call()
+                    best[name] = min(best[name], time.perf_counter() - t0)
+            rate = {k: args.rows * args.steps / v for k, v in best.items()}
+            peers = [rate[k] for k in ("numpy", "numba") if k in rate]
+            for name in timed:
+                rows.append({
+                    "plant": plant, "dtype": dtype, "impl": name, "rows": args.rows,
+                    "steps": args.steps, "best_s": best[name],
+                    "Mtraj_steps_per_s": rate[name] / 1e6,
+                    "vs_best_peer": rate[name] / max(peers) if peers else math.nan,
+                    "compile_s": comp.get(name, math.nan),
+                })  # fmt: skip
     print(
-        f"# Order 3 (DC motor, bound law): {args.rows} rows x {args.steps} steps, "
+        f"# {', '.join(args.plants)}: {args.rows} rows x {args.steps} steps, "
         f"{W.cpu_model()}, {os.cpu_count()} CPUs, jax {jax.__version__}, "
         f"{len(jax.devices())} engine device(s), best of {args.repeats} interleaved repeats\n"
     )

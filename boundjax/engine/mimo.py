@@ -58,19 +58,21 @@ def sym_eig_2x2(a, b, c) -> tuple:
 
 
 def g_measures(G) -> tuple:
-    """(lambda_min((G + G^T) / 2), ||G||_2) of an ``[m, m]`` G: closed form for m = 2,
-    ``eigvalsh`` otherwise (m = 1: (G, |G|))."""
-    m = G.shape[-1]
+    """(lambda_min((G + G^T) / 2), ||G||_2^2) of G (``G[i][j]``: an ``[m, m]`` array or
+    nested tuples): closed form for m <= 2, ``eigvalsh`` otherwise. The squared norm needs
+    one square root less, and its running maximum gives the norm's (a square root is
+    monotone)."""
+    m = len(G)
     if m == 1:
-        return G[0, 0], jnp.abs(G[0, 0])
+        return G[0][0], G[0][0] ** 2
     if m == 2:
-        low, _ = sym_eig_2x2(G[0, 0], 0.5 * (G[0, 1] + G[1, 0]), G[1, 1])
-        p = G[0, 0] ** 2 + G[1, 0] ** 2
-        q = G[0, 0] * G[0, 1] + G[1, 0] * G[1, 1]
-        r = G[0, 1] ** 2 + G[1, 1] ** 2
-        return low, jnp.sqrt(sym_eig_2x2(p, q, r)[1])
-    low = jnp.linalg.eigvalsh(0.5 * (G + G.T))[0]
-    return low, jnp.sqrt(jnp.linalg.eigvalsh(G.T @ G)[-1])
+        low, _ = sym_eig_2x2(G[0][0], 0.5 * (G[0][1] + G[1][0]), G[1][1])
+        p = G[0][0] ** 2 + G[1][0] ** 2
+        q = G[0][0] * G[0][1] + G[1][0] * G[1][1]
+        r = G[0][1] ** 2 + G[1][1] ** 2
+        return low, sym_eig_2x2(p, q, r)[1]
+    A = jnp.stack([jnp.stack(list(row)) for row in G])
+    return jnp.linalg.eigvalsh(0.5 * (A + A.T))[0], jnp.linalg.eigvalsh(A.T @ A)[-1]
 
 
 class _Multi:
@@ -96,7 +98,8 @@ class _Multi:
         ||G|| for g; the largest channel's for the componentwise law)."""
         _, G = f_and_g(plant, jnp.zeros(plant.order * self.inputs), 0.0)
         K_over = jnp.max(jnp.asarray(self.lumped_gain()) / jnp.asarray(self.g_low))
-        return sampled_loop_gain(Ts, g_measures(G)[1], K_over, 1.0, self.switching.slope())
+        norm_G = jnp.sqrt(g_measures(G)[1])
+        return sampled_loop_gain(Ts, norm_G, K_over, 1.0, self.switching.slope())
 
 
 @pytree_dataclass
@@ -132,14 +135,24 @@ class UnitVectorController(_Multi, BoundController):
         scale = scale * self.switching(r) / safe
         return jnp.stack([scale * si for si in s])
 
-    def norm(self, values):
-        """The norm its bounds are stated in: Euclidean."""
-        return norm2(values)
+    def measure(self, values):
+        """A monotone measure of the norm its bounds are stated in (Euclidean): its square,
+        whose running maximum needs no square root per sample (``norm_of``)."""
+        return sum(v * v for v in values)
+
+    def norm_of(self, measure):
+        """The norm from ``measure``."""
+        return jnp.sqrt(measure)
 
     def plant_measures(self, F, G) -> tuple:
-        """(||F||, lambda_min(sym G), ||G||_2): what fbar, g_low and gbar bound."""
+        """(||F||^2, lambda_min(sym G), ||G||_2^2): what fbar, g_low and gbar bound, as
+        ``plant_values`` turns them into (||F||, lambda_min, ||G||_2)."""
         low, high = g_measures(G)
-        return norm2(tuple(F[i] for i in range(self.inputs))), low, high
+        return self.measure(tuple(F[i] for i in range(self.inputs))), low, high
+
+    def plant_values(self, measures) -> tuple:
+        f, low, high = measures
+        return jnp.sqrt(f), low, jnp.sqrt(high)
 
 
 def componentwise_gain(order, *, beta=None, fbar, g_low, gbar, eps, delta, nu, coefficients=None):
@@ -279,9 +292,12 @@ class ComponentwiseController(_Multi, BoundController):
             ]
         )
 
-    def norm(self, values):
+    def measure(self, values):
         """The norm its bounds are stated in: the largest component."""
         return norm_inf(values)
+
+    def norm_of(self, measure):
+        return measure
 
     def plant_measures(self, F, G) -> tuple:
         """(max_i |F_i|, min_i G_ii, max_ij |G_ij|), then the same as ratios to their bounds
@@ -292,15 +308,18 @@ class ComponentwiseController(_Multi, BoundController):
         entries = [(i, j) for i in range(m) for j in range(m)]
         raw = (
             norm_inf(tuple(F[i] for i in range(m))),
-            _least(tuple(G[i, i] for i in range(m))),
-            norm_inf(tuple(G[i, j] for i, j in entries)),
+            _least(tuple(G[i][i] for i in range(m))),
+            norm_inf(tuple(G[i][j] for i, j in entries)),
         )
         ratios = (
             norm_inf(tuple(F[i] / fbar[i] for i in range(m))),
-            _least(tuple(G[i, i] / g_low[i] for i in range(m))),
-            norm_inf(tuple(G[i, j] / gbar[i, j] for i, j in entries)),
+            _least(tuple(G[i][i] / g_low[i] for i in range(m))),
+            norm_inf(tuple(G[i][j] / gbar[i, j] for i, j in entries)),
         )
         return raw + ratios
+
+    def plant_values(self, measures) -> tuple:
+        return measures
 
 
 def _least(values):

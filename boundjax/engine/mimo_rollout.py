@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from boundjax.engine import metrics as M
-from boundjax.engine.integrators import integrate
+from boundjax.engine.integrators import integrate, rk4_step_carried
 from boundjax.engine.mimo import channel_errors, norm2
 from boundjax.engine.plants import f_and_g, inputs
 from boundjax.engine.signals import derivatives
@@ -37,9 +37,16 @@ CHANNEL_COLUMNS = (
 
 
 def _rate(m: int, xs: tuple, F, G, v) -> tuple:
-    """x' as components: [x[m:], F + G v] (``v = u + d``, ``[m]``)."""
-    last = tuple(F[i] + sum(G[i, j] * v[j] for j in range(m)) for i in range(m))
+    """x' as components: [x[m:], F + G v] (``v = u + d``; F, G, v as ``fg`` gives them)."""
+    last = tuple(F[i] + sum(G[i][j] * v[j] for j in range(m)) for i in range(m))
     return (*xs[m:], *last)
+
+
+def _fg(plant, m: int, xs: tuple, t) -> tuple:
+    """(F, G) at (x, t) as scalar components, F[i] and G[i][j]: carried through loops, each
+    is a contiguous ``[N]`` column of the batch."""
+    F, G = f_and_g(plant, jnp.stack(xs), t)
+    return tuple(F[i] for i in range(m)), tuple(tuple(G[i, j] for j in range(m)) for i in range(m))
 
 
 def _seen(ctrl, m: int, xs: tuple, F, G, diverged) -> tuple:
@@ -48,7 +55,7 @@ def _seen(ctrl, m: int, xs: tuple, F, G, diverged) -> tuple:
     ``diverged``, so that a frozen trajectory changes no maximum."""
     measures = ctrl.plant_measures(F, G)
     signs = (1.0, -1.0, 1.0) * (len(measures) // 3)
-    levels = tuple(ctrl.norm(xs[k * m : (k + 1) * m]) for k in range(1, len(xs) // m))
+    levels = tuple(ctrl.measure(xs[k * m : (k + 1) * m]) for k in range(1, len(xs) // m))
     values = tuple(s * v for s, v in zip(signs, measures, strict=True)) + levels
     return tuple(jnp.where(diverged, -INF, v) for v in values)
 
@@ -64,44 +71,78 @@ def rollout(sim, scn, Trace):
     m, order = inputs(plant), plant.order
     dtype = jnp.dtype(sim.dtype)
     h, observe = scn.Ts / sim.substeps, sim.flags == "stages"
+    # RK4 with (F, G) carried from stage to stage and on to the next sample, d at the
+    # three distinct stage times (``integrators.rk4_step_carried``), where it applies
+    staged = sim.mode == "sampled" and sim.substeps == 1 and sim.integrator == "rk4"
+
+    # the signals per channel, taken apart before the loop (``ChannelSines.channel``)
+    refs, dists, noises = ([sig.channel(i) for i in range(m)]
+                           for sig in (scn.reference, scn.disturbance, scn.noise))  # fmt: skip
+
+    def reference(t):  # ref[k][i] = x_{d,i}^(k)(t)
+        return tuple(zip(*(derivatives(r, t, order) for r in refs), strict=True))
+
+    def disturbance(t):
+        return tuple(d(t) for d in dists)
 
     def measured(xs, t):
-        noise = scn.noise(t)
-        return jnp.stack([*(xs[i] + noise[i] for i in range(m)), *xs[m:]])
+        return jnp.stack([*(xs[i] + noises[i](t) for i in range(m)), *xs[m:]])
 
     def rhs(u, diverged):
         def at(xs, t):
-            F, G = f_and_g(plant, jnp.stack(xs), t)
-            d = scn.disturbance(t)
+            F, G = _fg(plant, m, xs, t)
+            d = disturbance(t)
             if u is None:  # continuous: the law at every stage
-                ref = derivatives(scn.reference, t, order)
-                v = ctrl.control((), measured(xs, t), ref, t) + d
+                u_now = ctrl.control((), measured(xs, t), reference(t), t)
+                v = tuple(u_now[i] + d[i] for i in range(m))
             else:
-                v = u + d
+                v = tuple(u[i] + d[i] for i in range(m))
             rate = _rate(m, xs, F, G, v)
             if not observe:
                 return rate
-            return rate, (_seen(ctrl, m, xs, F, G, diverged), ctrl.norm(tuple(d)))
+            return rate, (_seen(ctrl, m, xs, F, G, diverged), ctrl.measure(d))
 
         return at
 
-    def sample(carry, k):
-        xs, acc, chans, seen_max = carry
-        t = k * scn.Ts
-        x = jnp.stack(xs)
-        ref = derivatives(scn.reference, t, order)
-        F, G = f_and_g(plant, x, t)
-        d = scn.disturbance(t)
-        u = ctrl.control((), measured(xs, t), ref, t)
-        seen = _maximum(seen_max, _seen(ctrl, m, xs, F, G, acc.diverged))
-        d_abs = ctrl.norm(tuple(d))
+    def slope(u, diverged):  # rk4_step_carried's: (F, G) prepared, d given
+        def at(xs, fg, d):
+            rate = _rate(m, xs, *fg, tuple(u[i] + d[i] for i in range(m)))
+            return (rate, _seen(ctrl, m, xs, *fg, diverged)) if observe else rate
+
+        return at
+
+    def advance(xs, t, u, fg, d, seen, d_abs, diverged):
+        """``(xs_next, seen, d_abs, ahead_next)`` over one sample."""
+        if staged:  # d at t + h/2 once for stages 2 and 3, d(t + h) the next sample's d(t)
+            half, end = disturbance(t + 0.5 * h), disturbance(t + h)
+            k1 = _rate(m, xs, *fg, tuple(u[i] + d[i] for i in range(m)))
+            xs_next, seen_next, fg_next = rk4_step_carried(
+                slope(u, diverged), lambda z, tt: _fg(plant, m, z, tt), xs, t, h, k1,
+                (half, end), observed=seen if observe else None, maximum=_maximum,
+            )  # fmt: skip
+            if observe:
+                seen = seen_next
+                d_abs = jnp.maximum(d_abs, jnp.maximum(ctrl.measure(half), ctrl.measure(end)))
+            return xs_next, seen, d_abs, (fg_next, end)
         continuous = sim.mode == "continuous"
-        fn = rhs(None if continuous else u, acc.diverged)
-        k1 = None if continuous else _rate(m, xs, F, G, u + d)
+        fn = rhs(None if continuous else u, diverged)
+        k1 = None if continuous else _rate(m, xs, *fg, tuple(u[i] + d[i] for i in range(m)))
         observed = (seen, d_abs) if observe else None
         out = integrate(fn, xs, t, h, sim.substeps, sim.integrator, k1=k1, observed=observed,
                         maximum=_maximum)  # fmt: skip
         xs_next, (seen, d_abs) = out if observe else (out, (seen, d_abs))
+        return xs_next, seen, d_abs, ()
+
+    def sample(carry, k):
+        xs, acc, chans, seen_max, ahead = carry
+        t = k * scn.Ts
+        x = jnp.stack(xs)
+        ref = reference(t)
+        fg, d = ahead if staged else (_fg(plant, m, xs, t), disturbance(t))
+        u = ctrl.control((), measured(xs, t), ref, t)
+        seen = _maximum(seen_max, _seen(ctrl, m, xs, *fg, acc.diverged))
+        d_abs = ctrl.measure(d)
+        xs_next, seen, d_abs, ahead_next = advance(xs, t, u, fg, d, seen, d_abs, acc.diverged)
         e = channel_errors(x, ref, m, 1)[0]
         us = tuple(u[i] for i in range(m))
         common = dict(t=t, Ts=scn.Ts, band=scn.band, transient=scn.transient)
@@ -109,7 +150,7 @@ def rollout(sim, scn, Trace):
         pair_seen = ((seen[0], levels[0] if levels else jnp.zeros((), dtype)), (seen[1], seen[2]))
         if order >= 3:
             pair_seen = (*pair_seen, tuple(levels[1:]))
-        norms = tuple(ctrl.norm(tuple(ref[k])) for k in range(1, len(ref)))
+        norms = tuple(ctrl.measure(ref[k]) for k in range(1, len(ref)))
         acc = M.update(
             acc, e=norm2(e), u=norm2(us), seen=pair_seen, d_abs=d_abs, xd1=norms[0],
             xd2=norms[1], xd_higher=norms[2:], **common,
@@ -136,11 +177,13 @@ def rollout(sim, scn, Trace):
             ok = ok & (jnp.abs(a) <= x_max[i])
         acc = M.mark_diverged(acc, ~ok)
         chans = tuple(M.mark_diverged(c, ~ok) for c in chans)
-        keep = acc.diverged
-        xs_next = tuple(jnp.where(keep, a, b) for a, b in zip(xs, xs_next, strict=True))
+        keep = acc.diverged  # a frozen trajectory keeps its state and what was evaluated there
+        xs_next, ahead_next = jax.tree.map(
+            lambda a, b: jnp.where(keep, a, b), (xs, ahead), (xs_next, ahead_next)
+        )
         s = ctrl.surface(x, ref)
-        record = Trace(t=t, x=x, xd=ref[0], e=jnp.stack(e), s=s, u=u, V=ctrl.lyapunov(s))
-        return (xs_next, acc, chans, seen), record
+        record = Trace(t=t, x=x, xd=jnp.stack(ref[0]), e=jnp.stack(e), s=s, u=u, V=ctrl.lyapunov(s))
+        return (xs_next, acc, chans, seen, ahead_next), record
 
     def c_seen(c):  # a channel's accumulator keeps its own (unused) plant maxima
         return (c.f_x2, c.g, c.x_higher) if order >= 3 else (c.f_x2, c.g)
@@ -148,11 +191,14 @@ def rollout(sim, scn, Trace):
     body = jax.checkpoint(sample) if sim.checkpoint else sample
     xs0 = tuple(scn.x0[i] for i in range(order * m))
     acc0 = M.init(dtype, order)
-    n_seen = len(_seen(ctrl, m, xs0, *f_and_g(plant, scn.x0, 0.0), jnp.array(False)))
-    carry0 = (xs0, acc0, (acc0,) * m, (jnp.full((), -INF, dtype),) * n_seen)
+    t0 = jnp.zeros((), dtype)
+    fg0 = _fg(plant, m, xs0, t0)
+    n_seen = len(_seen(ctrl, m, xs0, *fg0, jnp.array(False)))
+    ahead0 = (fg0, disturbance(t0)) if staged else ()
+    carry0 = (xs0, acc0, (acc0,) * m, (jnp.full((), -INF, dtype),) * n_seen, ahead0)
     ks = jnp.arange(sim.n_steps, dtype=dtype)
     if sim.trace_every == 0:
-        (_, acc, chans, seen), _ = jax.lax.scan(lambda c, k: (body(c, k)[0], None), carry0, ks)
+        (_, acc, chans, seen, _), _ = jax.lax.scan(lambda c, k: (body(c, k)[0], None), carry0, ks)
         trace = None
     else:
 
@@ -160,12 +206,28 @@ def rollout(sim, scn, Trace):
             carry, recs = jax.lax.scan(body, carry, kb)
             return carry, jax.tree.map(lambda r: r[0], recs)
 
-        (_, acc, chans, seen), trace = jax.lax.scan(block, carry0, ks.reshape(-1, sim.trace_every))
+        (_, acc, chans, seen, _), trace = jax.lax.scan(
+            block, carry0, ks.reshape(-1, sim.trace_every)
+        )
     return _finalize(scn, acc, chans, seen), trace
+
+
+def _norms(ctrl, acc: M.Accumulator) -> M.Accumulator:
+    """The accumulator's running maxima of measures (``measure``, ``plant_measures``) as
+    the norms and plant values they measure."""
+    (f, x2), (low_neg, high) = acc.f_x2, acc.g
+    f, low, high = ctrl.plant_values((f, -low_neg, high))
+    norm = ctrl.norm_of
+    return dataclasses.replace(
+        acc, f_x2=(f, norm(x2)), g=(-low, high), max_abs_d=norm(acc.max_abs_d),
+        max_abs_xd1=norm(acc.max_abs_xd1), max_abs_xd2=norm(acc.max_abs_xd2),
+        x_higher=tuple(map(norm, acc.x_higher)), xd_higher=tuple(map(norm, acc.xd_higher)),
+    )  # fmt: skip
 
 
 def _finalize(scn, acc, chans, seen) -> M.ChannelMetrics:
     ctrl = scn.controller
+    acc = _norms(ctrl, acc)
     bounds = ctrl.bounds()
     ratios = len(seen) >= 6 and ctrl.law == "componentwise"
     if ratios:  # entry bounds: flags from the ratios to them (each bound 1)

@@ -65,6 +65,13 @@ class ChannelSines(Sines):
         )
         return self.offset + (jnp.sum(terms, axis=0) if terms.ndim == 2 else terms)
 
+    def channel(self, i: int) -> Sines:
+        """Channel i's sines as one ``Sines`` (a rollout takes them apart before its loop:
+        batched, each channel's fields are then contiguous ``[N]`` columns, not every m-th
+        entry of an ``[N, m]`` array)."""
+        pick = lambda a: jnp.asarray(a)[..., i]  # noqa: E731
+        return Sines(pick(self.amplitude), pick(self.omega), pick(self.phase), pick(self.offset))
+
 
 def constant(value: Any) -> Sines:
     """The constant signal ``value``."""

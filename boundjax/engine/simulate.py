@@ -147,9 +147,7 @@ class Scenario:
         if order is not None and n != order * inputs(self.plant):
             m = inputs(self.plant)
             what = "the plant's order" if m == 1 else f"order {order} x {m} inputs"
-            raise ValueError(
-                f"{where}.x0 has {n} entries; accepted: {order * m} ({what})"
-            )
+            raise ValueError(f"{where}.x0 has {n} entries; accepted: {order * m} ({what})")
 
 
 @pytree_dataclass
