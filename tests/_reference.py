@@ -133,9 +133,12 @@ def bound_loop_n(
 
 
 def unit_vector_loop(
-    F, G, m, order, x0, Ts, n_steps, alpha, K, g_low, coeffs, sigma, xd_derivs, d, integrator="rk4"
-):
-    """The MIMO unit-vector bounds law, sampled data, for a batch of B trajectories.
+    F, G, m, order, x0, Ts, n_steps, alpha, K, g_low, coeffs, sigma, xd_derivs, d, integrator="rk4",
+    law="unit_vector",
+):  # fmt: skip
+    """The MIMO unit-vector bounds law, sampled data, for a batch of B trajectories
+    (``law = "componentwise"``: u_i = -(alpha |s_i| + K_i) / g_low_i sigma(s_i), with
+    ``sigma`` a function of s, K and g_low numbers or ``[m]``).
 
     Plant: m outputs, order n each, x stacked by derivative, x[k m + i] = y_i^(k);
            y^(n) = F(x, t) + G(x, t) (u + d(t)),  F: [m], G: [m, m].
@@ -174,10 +177,13 @@ def unit_vector_loop(
         t = k * Ts
         err = x.reshape(B, n, m) - np.broadcast_to(xd_derivs(t), (B, n, m))
         s = np.einsum("bk,bki->bi", c, err)
-        r = np.linalg.norm(s, axis=-1)
-        safe = np.where(r > 0, r, 1.0)
-        direction = np.where((r > 0)[:, None], s / safe[:, None], 0.0)
-        u = (-(alpha * r + K) / g_low * sigma(r))[:, None] * direction
+        if law == "componentwise":
+            u = -(alpha * np.abs(s) + K) / np.asarray(g_low) * sigma(s)
+        else:
+            r = np.linalg.norm(s, axis=-1)
+            safe = np.where(r > 0, r, 1.0)
+            direction = np.where((r > 0)[:, None], s / safe[:, None], 0.0)
+            u = (-(alpha * r + K) / g_low * sigma(r))[:, None] * direction
         ts.append(t), es.append(err[:, 0]), us.append(u), ss.append(s)
         x = step(lambda xx, tt, u=u: rate(xx, tt, u), x, t, Ts)
         xs.append(x)
