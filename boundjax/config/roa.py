@@ -73,7 +73,7 @@ from boundjax.config import paths
 from boundjax.config import sweep as specmod
 from boundjax.config import validate as v
 from boundjax.config.registry import plant_parameters, plant_type
-from boundjax.engine import analysis
+from boundjax.engine import analysis, plants
 from boundjax.engine.simulate import MODES, Scenario
 
 COLOURS = ("entry_time", "e_final")
@@ -452,6 +452,9 @@ def resolve_from_plant(raw: dict, region, region_t) -> dict:
             if key in cfg:
                 v.fail(f"{where}.{key}", cfg[key], "absent: bounds = 'from_plant' sets it")
         plant = _plant(raw.get("plant", {}))
+        if plants.inputs(plant) > 1:
+            out[name] = _from_plant_mimo(cfg, plant, region, _t_range(raw, region_t))
+            continue
         b = analysis.estimate(plant, region, _t_range(raw, region_t))
         if not b.g_low > 0:
             v.fail(
@@ -462,13 +465,37 @@ def resolve_from_plant(raw: dict, region, region_t) -> dict:
             )
         del cfg["bounds"]
         cfg.update(b.as_dict())
-        # nu_k bounds |y^(k)| over the region (order 2: the paper's nu, of theta')
-        for k in range(1, plant.order):
-            key = "nu" if k == 1 else f"nu{k}"
-            if key not in cfg:
-                cfg[key] = max(abs(region[k][0]), abs(region[k][1]))
+        _nu_from_region(cfg, plant, region, "unit_vector")
         out[name] = b
     return out
+
+
+def _from_plant_mimo(cfg: dict, plant, region, t_range) -> dict:
+    """``resolve_from_plant`` for an m-input plant: the bounds of the controller's law
+    (``analysis.estimate_mimo``) and nu, the bound of y' = [y_1'..y_m'] in its norm."""
+    law = cfg.get("law", "unit_vector")
+    b = analysis.estimate_mimo(plant, region, t_range, law)
+    low = np.min(b["g_low"])
+    if not low > 0:
+        v.fail("roa.region", [list(p) for p in region],
+               f"a box where the law's lower bound of G is > 0 (g_low = {low:.4g})")  # fmt: skip
+    del cfg["bounds"]
+    cfg.update(b)
+    _nu_from_region(cfg, plant, region, law)
+    return b
+
+
+def _nu_from_region(cfg: dict, plant, region, law: str) -> None:
+    """nu_k, the bound of y^(k) over the region in the law's norm, where not given (order
+    2: the paper's nu, of theta'; m inputs: of [y_1^(k)..y_m^(k)], Euclidean for the
+    unit-vector law, the largest component for the componentwise one)."""
+    m = plants.inputs(plant)
+    for k in range(1, plant.order):
+        key = "nu" if k == 1 else f"nu{k}"
+        peaks = [max(abs(lo), abs(hi)) for lo, hi in region[k * m : (k + 1) * m]]
+        if key not in cfg:
+            euclid = m > 1 and law == "unit_vector"
+            cfg[key] = float(np.sqrt(np.sum(np.square(peaks)))) if euclid else max(peaks)
 
 
 def _map_axes(names: Any, spec: specmod.SweepSpec) -> tuple:

@@ -29,10 +29,15 @@ import dataclasses
 import functools
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from boundjax.engine import mimo
+from boundjax.engine.plants import f_and_g, inputs
+from boundjax.engine.pytree import pytree_dataclass, static
 
 # The four extrema behind the three bounds: (name, sign) with the objective sign * value
 # minimised; fbar = max(max f, -min f).
@@ -163,6 +168,59 @@ def estimate(
         argmin_g=np.asarray(pg_min),
         argmax_g=np.asarray(pg_max),
     )
+
+
+@pytree_dataclass
+class _Entry:
+    """A scalar view of an m-input plant for ``estimate``: f and g the measures one bound
+    of a MIMO law names (``kind``): "norms" (f = ||F||, g = lambda_min(sym G)), "norm_G"
+    (g = ||G||_2), "channel" (f = F_i, g = G_ii), "coupling" (f = G_ij)."""
+
+    plant: Any
+    kind: str = static("norms")
+    i: int = static(0)
+    j: int = static(0)
+    order: int = static(2)  # the plant's state dimension, order x inputs
+
+    def _fg(self, x, t):
+        return f_and_g(self.plant, x, t)
+
+    def f(self, x, t):
+        F, G = self._fg(x, t)
+        if self.kind == "norms":
+            return jnp.sqrt(jnp.sum(F * F))
+        if self.kind == "channel":
+            return F[self.i]
+        if self.kind == "coupling":
+            return G[self.i, self.j]
+        return 0.0 * F[0]
+
+    def g(self, x, t):
+        F, G = self._fg(x, t)
+        if self.kind == "norm_G":
+            return jnp.sqrt(mimo.g_measures(G)[1])
+        if self.kind == "norms":
+            return mimo.g_measures(G)[0]
+        return G[self.i, self.i]
+
+
+def estimate_mimo(plant, box, t_range=(0.0, 0.0), law: str = "unit_vector", **kw) -> dict:
+    """The bounds a MIMO law names over ``box`` (``order x inputs`` pairs) x ``t_range``:
+    "unit_vector": fbar = max ||F||, g_low = min lambda_min(sym G), gbar = max ||G||_2;
+    "componentwise": fbar_i = max |F_i|, g_low_i = min G_ii, gbar_ij = max |G_ij| (gbar_ii
+    = max G_ii), as lists. ``kw``: ``estimate``'s (n defaults to what keeps the grid near
+    2 x 10^5 points)."""
+    m, dims = inputs(plant), plant.order * inputs(plant)
+    kw.setdefault("n", max(5, min(101, round(2e5 ** (1 / dims)))))
+    view = functools.partial(_Entry, plant, order=dims)
+    if law == "unit_vector":
+        a = estimate(view(kind="norms"), box, t_range, **kw)
+        b = estimate(view(kind="norm_G"), box, t_range, **kw)
+        return {"fbar": a.fbar, "g_low": a.g_low, "gbar": b.gbar}
+    per = [estimate(view(kind="channel", i=i), box, t_range, **kw) for i in range(m)]
+    gbar = [[per[i].gbar if i == j else estimate(view(kind="coupling", i=i, j=j), box,
+             t_range, **kw).fbar for j in range(m)] for i in range(m)]  # fmt: skip
+    return {"fbar": [b.fbar for b in per], "g_low": [b.g_low for b in per], "gbar": gbar}
 
 
 def _polish(plant, p0, lim, which: int):

@@ -241,7 +241,7 @@ def _finalize(scn, acc, chans, seen) -> M.ChannelMetrics:
     fields["tv_u"] = sum(p.tv_u for p in per)
     fields["sign_changes"] = sum(p.sign_changes for p in per)
     if ratios:
-        unknown = ~(jnp.isfinite(seen[3]) & jnp.isfinite(seen[4]) & jnp.isfinite(seen[5]))
+        unknown = ~(jnp.isfinite(seen[0]) & jnp.isfinite(seen[1]) & jnp.isfinite(seen[2]))
         stated = ctrl.bounds()
 
         def one(name):  # 1 where every entry of the bound is stated, else NaN

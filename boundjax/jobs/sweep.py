@@ -353,9 +353,14 @@ def _write_traces(spec, table, out: Path) -> None:
         # the sweep's layout and shared leaves: the traced rows' bits are their sweep rows'
         trace = batching.BatchRunner(sim, scn, shared=specmod.shared_leaves(spec, name))(scn)[1]
         for i, row in enumerate(rows):
-            f = pd.DataFrame(
-                {k: np.asarray(getattr(trace, k))[i] for k in ("t", "xd", "e", "s", "u", "V")}
-            )
+            cols = {}
+            for k in ("t", "xd", "e", "s", "u", "V"):
+                a = np.asarray(getattr(trace, k))[i]
+                # an m-input plant's [T, m]: one column per channel, xd_0, xd_1, ...
+                cols.update(
+                    {k: a} if a.ndim == 1 else {f"{k}_{j}": a[:, j] for j in range(a.shape[1])}
+                )
+            f = pd.DataFrame(cols)
             for j in range(trace.x.shape[-1]):
                 f.insert(1 + j, f"x{j + 1}", np.asarray(trace.x)[i, :, j])
             f.insert(0, "controller", name)

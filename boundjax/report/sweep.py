@@ -162,11 +162,12 @@ def _x0_text(x0: list, swept: set, plant) -> str:
 
 
 def _plant_name(table: dict) -> str:
-    """A built-in plant's type, or a python plant's source with its text's SHA-256."""
+    """A built-in plant's type, or a python plant's source with its text's SHA-256 (as
+    Markdown)."""
     if "source_text" not in table:
-        return table["type"]
+        return f"`{table['type']}`"
     digest = hashlib.sha256(table["source_text"].encode()).hexdigest()[:12]
-    return f"{table['source']}` (sha256 {digest}`)"
+    return f"`{table['source']}` (sha256 `{digest}`)"
 
 
 def fixed_lines(spec) -> list:
@@ -190,7 +191,7 @@ def fixed_lines(spec) -> list:
         f"- scenario: x0 = {_x0_text(sc['x0'], swept, plant)}; band = "
         f"{_with_unit(sc['band'], band_unit)}; x_max = {markdown.num(sc['x_max'])} "
         f"(divergence bound on |x|); transient = {_with_unit(sc['transient'], 's')}",
-        f"- plant `{_plant_name(raw['plant'])}`: "
+        f"- plant {_plant_name(raw['plant'])}: "
         f"{_params_text('plant', plant_parameters(raw['plant']), swept, plant)}",
     ]
     for name in spec.controllers:
@@ -198,7 +199,18 @@ def fixed_lines(spec) -> list:
         text = _params_text("controller", cfg, swept, plant)
         lines.append(f"- controller `{name}` ({cfg['type']}): {text}")
     for s in SIGNALS:
-        lines.append(f"- {s}: {_params_text(s, raw[s], swept, plant)}")
+        common = {k: v for k, v in raw[s].items() if not k.isdigit()}
+        text = _params_text(s, common, swept, plant)
+        for ch in sorted(k for k in raw[s] if k.isdigit()):  # [SEC.C] of an m-input plant
+            own = {k: v for k, v in raw[s][ch].items()}
+            prefix = f"{s}.{ch}"
+            shown = "; ".join(
+                f"{k} = " + ("swept" if f"{prefix}.{k}" in swept
+                             else _with_unit(v, units.field_unit(f"{s}.{k}", plant)))
+                for k, v in own.items()
+            )  # fmt: skip
+            text += f"; channel {ch}: {shown}"
+        lines.append(f"- {s}: {text}")
     return lines
 
 
@@ -262,14 +274,20 @@ def _trace_series(df: pd.DataFrame, tr: pd.DataFrame, sig: str) -> dict:
     """label -> (t, values) of signal ``sig`` per traced row and controller; a diverged
     row's trace ends at its divergence time (after it the state is frozen, not physics)."""
     series = {}
+    # an m-input plant's traces hold one column per channel: sig_0, sig_1, ...
+    columns = {"": sig} if sig in tr else {
+        f", channel {c[len(sig) + 1:]}": c for c in tr.columns
+        if c.startswith(sig + "_") and c[len(sig) + 1:].isdigit()
+    }  # fmt: skip
     for (row, ctrl), g in tr.groupby(["row", "controller"], sort=False):
         hit = df[(df["row"] == row) & (df["controller"] == ctrl)]
-        t, y, label = g["t"].to_numpy(), g[sig].to_numpy(), f"{ctrl} row {row}"
-        if len(hit) and bool(hit["diverged"].iloc[0]):
-            t_div = float(hit["diverge_time"].iloc[0])
-            t, y = t[t <= t_div], y[t <= t_div]
-            label += f", diverged at t = {markdown.num(t_div)} s (trace ends there)"
-        series[label] = (t, y)
+        for suffix, column in columns.items():
+            t, y, label = g["t"].to_numpy(), g[column].to_numpy(), f"{ctrl} row {row}{suffix}"
+            if len(hit) and bool(hit["diverged"].iloc[0]):
+                t_div = float(hit["diverge_time"].iloc[0])
+                t, y = t[t <= t_div], y[t <= t_div]
+                label += f", diverged at t = {markdown.num(t_div)} s (trace ends there)"
+            series[label] = (t, y)
     return series
 
 
