@@ -414,7 +414,11 @@ def _scaled(given: Any, spec: specmod.SweepSpec, curve: bool) -> tuple:
 
 
 def _nominal(axis: specmod.Axis, spec: specmod.SweepSpec) -> float:
-    values = {float(paths.value_at(spec.nominal(name), loc)) for name, loc in axis.path.locations}
+    values = {  # a field of every channel (disturbance.omega of an m-input plant): each entry
+        float(x)
+        for name, loc in axis.path.locations
+        for x in np.ravel(paths.value_at(spec.nominal(name), loc))
+    }
     if len(values) != 1:
         v.fail(
             f"axes.random.{axis.path.name}", sorted(values),

@@ -404,7 +404,8 @@ def _region(val: Any, raw: dict) -> tuple | None:
     if val is None:
         return None
     try:
-        order = plant_type(raw.get("plant", {})).order
+        ptype = plant_type(raw.get("plant", {}))
+        order = ptype.order * ptype.inputs
     except (v.SpecError, AttributeError):
         order = None  # the sweep spec's parser reports the plant by name
     if order is None or not (isinstance(val, list) and len(val) == order):
@@ -475,12 +476,12 @@ def _from_plant_mimo(cfg: dict, plant, region, t_range) -> dict:
     (``analysis.estimate_mimo``) and nu, the bound of y' = [y_1'..y_m'] in its norm."""
     law = cfg.get("law", "unit_vector")
     b = analysis.estimate_mimo(plant, region, t_range, law)
-    low = np.min(b["g_low"])
+    low = np.min(b.g_low)
     if not low > 0:
         v.fail("roa.region", [list(p) for p in region],
                f"a box where the law's lower bound of G is > 0 (g_low = {low:.4g})")  # fmt: skip
     del cfg["bounds"]
-    cfg.update(b)
+    cfg.update(b.as_dict())
     _nu_from_region(cfg, plant, region, law)
     return b
 

@@ -204,7 +204,20 @@ class _Entry:
         return G[self.i, self.i]
 
 
-def estimate_mimo(plant, box, t_range=(0.0, 0.0), law: str = "unit_vector", **kw) -> dict:
+@dataclasses.dataclass(frozen=True)
+class MimoBounds:
+    """The bounds a MIMO law names (``estimate_mimo``): numbers for the unit-vector law,
+    lists ([m], gbar [m][m]) for the componentwise law."""
+
+    fbar: Any
+    g_low: Any
+    gbar: Any
+
+    def as_dict(self) -> dict:
+        return {"fbar": self.fbar, "g_low": self.g_low, "gbar": self.gbar}
+
+
+def estimate_mimo(plant, box, t_range=(0.0, 0.0), law: str = "unit_vector", **kw) -> MimoBounds:
     """The bounds a MIMO law names over ``box`` (``order x inputs`` pairs) x ``t_range``:
     "unit_vector": fbar = max ||F||, g_low = min lambda_min(sym G), gbar = max ||G||_2;
     "componentwise": fbar_i = max |F_i|, g_low_i = min G_ii, gbar_ij = max |G_ij| (gbar_ii
@@ -216,11 +229,11 @@ def estimate_mimo(plant, box, t_range=(0.0, 0.0), law: str = "unit_vector", **kw
     if law == "unit_vector":
         a = estimate(view(kind="norms"), box, t_range, **kw)
         b = estimate(view(kind="norm_G"), box, t_range, **kw)
-        return {"fbar": a.fbar, "g_low": a.g_low, "gbar": b.gbar}
+        return MimoBounds(a.fbar, a.g_low, b.gbar)
     per = [estimate(view(kind="channel", i=i), box, t_range, **kw) for i in range(m)]
     gbar = [[per[i].gbar if i == j else estimate(view(kind="coupling", i=i, j=j), box,
              t_range, **kw).fbar for j in range(m)] for i in range(m)]  # fmt: skip
-    return {"fbar": [b.fbar for b in per], "g_low": [b.g_low for b in per], "gbar": gbar}
+    return MimoBounds([b.fbar for b in per], [b.g_low for b in per], gbar)
 
 
 def _polish(plant, p0, lim, which: int):

@@ -50,9 +50,20 @@ def _abs(v) -> np.ndarray:
     return np.abs(np.atleast_1d(np.asarray(v, float)))
 
 
-def signal_bounds(reference, disturbance, order: int = 2) -> SignalBounds:
+def signal_bounds(reference, disturbance, order: int = 2, law: str = "") -> SignalBounds:
     """Bounds of sums of sines: eps = |offset| + sum |A|; delta_k = sum |A| |omega|^k, for
-    k up to max(2, order)."""
+    k up to max(2, order). Per-channel signals (``ChannelSines``) combine their channels'
+    bounds in the law's norm (Euclidean for "unit_vector", the largest for
+    "componentwise")."""
+    if hasattr(reference, "channel"):
+        m = np.shape(reference.offset)[-1]
+        per = [signal_bounds(reference.channel(i), disturbance.channel(i), order) for i in range(m)]
+        combine = (
+            max if law == "componentwise" else (lambda *v: float(np.sqrt(np.sum(np.square(v)))))
+        )
+        fields = [[getattr(b, k) for b in per] for k in ("eps", "delta1", "delta2")]
+        higher = tuple(combine(*[b.higher[j] for b in per]) for j in range(len(per[0].higher)))
+        return SignalBounds(*(combine(*f) for f in fields), higher=higher)
     ra, rw = _abs(reference.amplitude), _abs(reference.omega)
     eps = float(abs(float(np.sum(disturbance.offset))) + _abs(disturbance.amplitude).sum())
     higher = tuple(float((ra * rw**k).sum()) for k in range(3, order + 1))
@@ -121,9 +132,22 @@ def switching_slope(switching) -> float:
 
 
 def loop_gain(plant, controller, Ts, order: int) -> LoopGain:
-    """``LoopGain`` of a bound controller on ``plant`` with sample time ``Ts``."""
-    g = float(plant.g(np.zeros(order), 0.0))
-    K, g_low, Ts = float(controller.lumped_gain()), float(controller.g_low), float(Ts)
+    """``LoopGain`` of a bound controller on ``plant`` with sample time ``Ts`` (``order``:
+    the state's length); an m-input plant's g is ||G(0, 0)||_2, and K / g_low the largest
+    channel's."""
+    from boundjax.engine.plants import f_and_g, inputs
+
+    if inputs(plant) > 1:
+        G = np.asarray(f_and_g(plant, np.zeros(order), 0.0)[1], float)
+        g = float(np.linalg.norm(G, 2))
+        K_i = np.broadcast_to(np.asarray(controller.lumped_gain(), float), (len(G),))
+        low_i = np.broadcast_to(np.asarray(controller.g_low, float), (len(G),))
+        i = int(np.argmax(K_i / low_i))
+        K, g_low = float(K_i[i]), float(low_i[i])
+    else:
+        g = float(plant.g(np.zeros(order), 0.0))
+        K, g_low = float(controller.lumped_gain()), float(controller.g_low)
+    Ts = float(Ts)
     per_q = Ts * g * K / g_low
     return LoopGain(
         g=g,
@@ -219,9 +243,11 @@ def assumption_masks(plant, controller, sig: SignalBounds, X, Y, axes=(0, 1), ba
         >>> list(m), m["g >= g_low"].tolist()
         (['g >= g_low', 'K covers', 'authority'], [True, False])
     """
-    from boundjax.engine.plants import state_names
+    from boundjax.engine.plants import inputs, state_names
 
     c = controller
+    if inputs(plant) > 1:
+        return _mimo_masks(plant, c, sig, X, Y, axes, base)
     n = plant.order
     f, g = _fg_grid(plant, X, Y, axes, base)
     state = _states(n, X, Y, axes, base)
@@ -247,6 +273,47 @@ def assumption_masks(plant, controller, sig: SignalBounds, X, Y, axes=(0, 1), ba
         s = state[n - 1] + sum(coef[i] * state[i] for i in range(n - 1))
     u_max = (alpha * np.abs(s) + K) / g_low
     masks["authority"] = g * (u_max - sig.eps) >= np.abs(f)
+    return masks
+
+
+def _mimo_masks(plant, c, sig: SignalBounds, X, Y, axes, base) -> dict:
+    """``assumption_masks`` of an m-input plant under the unit-vector law (norms) or the
+    componentwise law (its entries' bounds, as ratios)."""
+    import jax
+    import jax.numpy as jnp
+
+    from boundjax.engine.plants import f_and_g, inputs, state_names
+
+    m, n = inputs(plant), plant.order
+    state = _states(n * m, X, Y, axes, base)
+    pts = np.stack([x.ravel() for x in state], axis=-1)
+    with jax.enable_x64(True):
+        F, G = jax.vmap(lambda x: f_and_g(plant, x, 0.0))(jnp.asarray(pts))
+        Fs = tuple(F[:, i] for i in range(m))
+        Gs = tuple(tuple(G[:, i, j] for j in range(m)) for i in range(m))
+        measures = [np.asarray(v).reshape(np.shape(X)) for v in c.plant_measures(Fs, Gs)]
+    levels = [np.asarray(c.measure(tuple(state[k * m + i] for i in range(m)))) for k in range(n)]
+    names = state_names(plant)
+    if c.law == "componentwise":
+        return {"G_ii >= g_low_i": measures[4] >= 1.0}
+    f, low, high = c.plant_values(measures[:3])
+    nus = tuple(np.asarray(c.norm_of(levels[k])) for k in range(1, n))
+    masks = {"lambda_min(sym G) >= g_low": low >= float(c.g_low)}
+    if not math.isnan(float(c.fbar)):
+        masks["||F|| <= fbar"] = f <= float(c.fbar)
+    stated = c.bounds()
+    for k in range(1, n):
+        key = "nu" if k == 1 else f"nu{k}"
+        if not math.isnan(float(np.asarray(stated[key], float))):
+            label = ", ".join(names[k * m : (k + 1) * m])
+            masks[f"||({label})|| <= {key}"] = nus[k - 1] <= float(stated[key])
+    K = float(c.lumped_gain())
+    masks["K covers"] = theorem_gain(c, sig, fbar=f, gbar=high, nu=nus) <= K
+    surfaces = [sum(cf * state[k * m + i] for k, cf in enumerate((*_surface(c), 1.0)))
+                for i in range(m)]  # fmt: skip
+    s_norm = np.sqrt(sum(si * si for si in surfaces))
+    u_max = (float(c.alpha) * s_norm + K) / float(c.g_low)
+    masks["authority"] = low * u_max - high * sig.eps >= f
     return masks
 
 

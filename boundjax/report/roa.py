@@ -39,7 +39,8 @@ def _bound_scenario(rspec: RoaSpec, name: str, key: tuple):
 def _masks(scn, X, Y, axes=(0, 1)) -> dict:
     """The assumption masks where state components ``axes`` are (X, Y), the others at the
     scenario's x0."""
-    sig = gains.signal_bounds(scn.reference, scn.disturbance, scn.plant.order)
+    law = getattr(scn.controller, "law", "")
+    sig = gains.signal_bounds(scn.reference, scn.disturbance, scn.plant.order, law)
     base = np.asarray(scn.x0, float)
     return gains.assumption_masks(scn.plant, scn.controller, sig, X, Y, axes=axes, base=base)
 
@@ -705,7 +706,7 @@ def _limit_rows(df: pd.DataFrame, rspec: RoaSpec) -> tuple:
     for key, g in study_groups(df, rspec):
         for name in rspec.base.controllers:
             scn = _bound_scenario(rspec, name, key)
-            if scn is None:
+            if scn is None or plants.inputs(scn.plant) > 1:  # read on y at rest: SISO
                 continue
             ctrl, w = scn.controller, _words(scn.plant)
             unit = w["unit"].strip()
