@@ -28,6 +28,7 @@ def test_version_and_python_m(capsys):
     assert proc.returncode == 0 and "reproduce" in proc.stdout
 
 
+@pytest.mark.slow
 def test_the_console_entry_flushes_its_output_and_keeps_the_exit_code(tmp_path):
     """``entry`` ends with ``os._exit``: what a command printed to a pipe must still arrive,
     with the command's own exit code."""
@@ -41,6 +42,7 @@ def test_the_console_entry_flushes_its_output_and_keeps_the_exit_code(tmp_path):
     assert bad.returncode == 2 and "is a file, not a folder" in bad.stderr, bad
 
 
+@pytest.mark.slow
 def test_the_command_sets_the_loop_hoisting_itself(tmp_path):
     """A sweep started with no XLA_FLAGS compiles its loops hoisted ("Performance")."""
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
@@ -50,6 +52,7 @@ def test_the_command_sets_the_loop_hoisting_itself(tmp_path):
     assert proc.returncode == 0 and "(cpu, loops hoisted)" in proc.stderr, proc.stderr
 
 
+@pytest.mark.slow
 def test_a_fresh_process_loads_the_executable_unless_the_cache_is_off(tmp_path):
     """The executable cache sits beside JAX's under XDG_CACHE_HOME; --no-cache and
     BOUNDJAX_NO_CACHE=1 turn both off, and the results are the same either way."""
@@ -167,6 +170,7 @@ def test_roa_refuses_another_jobs_folder(tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == before
 
 
+@pytest.mark.slow
 def test_a_scheduler_that_does_not_answer_is_one_line_within_seconds(tmp_path, capsys):
     pytest.importorskip("distributed")
     import time

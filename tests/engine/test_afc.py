@@ -157,6 +157,7 @@ def _assert_trees_close(a, b, **tol):
 
 
 @pytest.mark.parametrize("sim", [SAMPLED, CONTINUOUS], ids=["sampled", "continuous"])
+@pytest.mark.slow
 def test_batch_equals_loop_of_singles(sim):
     scns = [
         afc_scenario(theta0=0.3),
@@ -170,6 +171,7 @@ def test_batch_equals_loop_of_singles(sim):
     assert np.ptp(np.asarray(batched[0].mae)) > 1e-3  # the rows really differ
 
 
+@pytest.mark.slow
 def test_blown_up_rows_are_flagged_and_the_rest_untouched():
     afc = AFC(g_hat_mode="none")  # g_hat(1.4) ~ 8e-6: u ~ 1e6, the pole flies off
     scns = [
@@ -222,6 +224,7 @@ def test_comparison_statistics_match_the_online_metrics():
         statistics(e, "standard", n=1000)
 
 
+@pytest.mark.slow
 def test_comparison_run_writes_tables_and_figures(tmp_path):
     res = comparison.run()
     assert isinstance(res.table2, pd.DataFrame) and set(res.runs) == {

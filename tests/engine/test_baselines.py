@@ -66,6 +66,7 @@ def test_numba_baseline_matches_boundjax(case):
     assert_same(W.run_numba(p, STEPS), bj)
 
 
+@pytest.mark.slow
 def test_hand_tuned_numba_matches_boundjax(case):
     """The strong peer (benchmarks/tuned.py): polynomial sin/cos/tanh, hoisted invariants,
     one division per stage: same trajectories, so the same metrics to 1e-9, extra ones
@@ -83,6 +84,7 @@ def test_hand_tuned_numba_matches_boundjax(case):
         np.testing.assert_allclose(got[k], want, rtol=RTOL, atol=1e-12, err_msg=k)
 
 
+@pytest.mark.slow
 def test_hand_tuned_numba_with_a_reference_per_row_matches_boundjax():
     """Where rows have their own reference, the tuned kernel evaluates x_d per row (the
     reference workload shares one, which it evaluates once per step)."""

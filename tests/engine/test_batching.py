@@ -53,6 +53,7 @@ def _batch(n=7, n_steps=300):
     return stack(rows), sim
 
 
+@pytest.mark.slow
 def test_shared_leaves_give_the_rows_of_the_fully_batched_run():
     batch, sim = _batch()
     shared = constant_leaves(batch)
@@ -65,6 +66,7 @@ def test_shared_leaves_give_the_rows_of_the_fully_batched_run():
         )
 
 
+@pytest.mark.slow
 def test_a_rows_metrics_do_not_depend_on_the_batch_it_runs_in():
     """Bit for bit: XLA:CPU compiles a loop over 1 or 2 rows differently from its SIMD loop
     (tiny batches once gave mae 2e-8 and tv_u 3e-3 apart in float64), so every device's
@@ -82,6 +84,7 @@ def test_a_rows_metrics_do_not_depend_on_the_batch_it_runs_in():
             )
 
 
+@pytest.mark.slow
 def test_a_scenario_with_a_none_field_runs_shared():
     """The AFC's w_f0 = None is an empty subtree, not a leaf: the shared mask, the runner's
     in_axes and its flat leaves must agree on that (a sweep of the AFC once failed here)."""
@@ -93,6 +96,7 @@ def test_a_scenario_with_a_none_field_runs_shared():
     np.testing.assert_allclose(got.mae, np.asarray(want.mae), rtol=1e-11)
 
 
+@pytest.mark.slow
 def test_a_shared_leaf_is_placed_again_when_its_value_changes():
     """The runner keeps each shared leaf on the devices between batches; a batch with
     another value (every row the same) must not run on the old one."""
@@ -186,6 +190,7 @@ def test_map_chunks_returns_every_output_of_every_row_whatever_its_dtype_and_sha
         np.testing.assert_array_equal(got[name], want[name], err_msg=name)
 
 
+@pytest.mark.slow
 def test_the_sub_chunks_write_their_outputs_in_one_update_per_dtype():
     """A lax.map whose outputs the multi-output fusion merges into one loop rewrote every
     row of every output at each sub-chunk (float64, 500 steps: 57 M trajectory-steps/s at
@@ -248,6 +253,7 @@ def test_the_tail_folding_is_named_as_the_installed_jaxlibs_llvm_names_it():
     assert tail_folding("0.11.0rc1")[0][0] == new
 
 
+@pytest.mark.slow
 def test_the_suite_runs_the_loops_hoisted_and_without_region_analysis():
     """The tests' XLA_FLAGS are the CLI's (conftest): every loop of the rollout is one
     compiled function, and copy insertion's region analysis is off, which miscompiles
@@ -263,6 +269,7 @@ def test_the_suite_runs_the_loops_hoisted_and_without_region_analysis():
     np.testing.assert_allclose(got.mae, want.mae, rtol=1e-13, atol=0)
 
 
+@pytest.mark.slow
 def test_flags_set_after_jax_started_fall_back_to_the_thunked_layout_with_a_warning():
     """A Python user who sets the hoisting after JAX's first computation gets the thunked
     layout (its sub-chunks and region analysis), a warning that says why, and the numbers."""

@@ -53,6 +53,7 @@ def _final_state(scn, sim):
 
 
 @pytest.mark.parametrize("method, order", [("euler", 1), ("rk4", 4)])
+@pytest.mark.slow
 def test_integrator_order_with_time_varying_disturbance(method, order):
     # x'' = -k x - c x' + A sin(w t): exact by augmenting z = [x1, x2, sin wt, cos wt].
     # RK4 stays 4th order only if d(t) is evaluated at its stages.
@@ -134,6 +135,7 @@ def _ex2_batch(n_steps=400):
     return rows, sim
 
 
+@pytest.mark.slow
 def test_vmap_equals_a_loop_of_single_rollouts():
     rows, sim = _ex2_batch()
     batch = simulate_batch(stack(rows), sim)[0]
@@ -270,6 +272,7 @@ def test_reference_derivatives_come_from_autodiff():
     assert xd2 == pytest.approx(-18 * math.sin(3 * t + 0.5) + 3 * t)
 
 
+@pytest.mark.slow
 def test_checkpointed_step_gives_the_same_gradient_with_fewer_residuals():
     # Sim(checkpoint=True) rematerialises the sample body in reverse mode: same numbers,
     # residuals O(steps x carry) instead of O(steps x body).

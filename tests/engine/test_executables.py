@@ -37,6 +37,7 @@ def _same_bits(a, b):
     return all(np.array_equal(x, y, equal_nan=True) for x, y in zip(a, b, strict=True))
 
 
+@pytest.mark.slow
 def test_a_loaded_runner_returns_the_bits_of_one_traced_and_compiled_afresh(tmp_path):
     batch, sim = _batch()
     _, fresh = _run(sim, batch)  # the cache off: traced and compiled
@@ -48,6 +49,7 @@ def test_a_loaded_runner_returns_the_bits_of_one_traced_and_compiled_afresh(tmp_
     assert _same_bits(fresh, saved) and _same_bits(fresh, loaded)
 
 
+@pytest.mark.slow
 def test_another_structure_is_another_entry(tmp_path):
     batch, sim = _batch()
     executables.configure(tmp_path)
@@ -57,6 +59,7 @@ def test_another_structure_is_another_entry(tmp_path):
     assert len(list(tmp_path.glob("*.pickle"))) == 2
 
 
+@pytest.mark.slow
 def test_the_folder_keeps_the_entries_used_last(tmp_path, monkeypatch):
     batch, sim = _batch(n_steps=20)
     executables.configure(tmp_path)
@@ -79,6 +82,7 @@ def test_the_folder_keeps_the_entries_used_last(tmp_path, monkeypatch):
     assert run(10) and not run(20)
 
 
+@pytest.mark.slow
 def test_changed_source_is_a_miss(tmp_path, monkeypatch):
     batch, sim = _batch()
     executables.configure(tmp_path)
@@ -89,6 +93,7 @@ def test_changed_source_is_a_miss(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("damage", ["flip", "truncate", "garbage"])
+@pytest.mark.slow
 def test_a_damaged_entry_is_recompiled_not_trusted(tmp_path, caplog, damage):
     batch, sim = _batch()
     executables.configure(tmp_path)
@@ -109,6 +114,7 @@ def test_a_damaged_entry_is_recompiled_not_trusted(tmp_path, caplog, damage):
     assert _run(sim, batch)[0].from_cache  # rewritten whole
 
 
+@pytest.mark.slow
 def test_another_keys_valid_entry_is_recompiled_not_run(tmp_path, caplog):
     """An entry that loads but was saved for another program (another number of steps)
     is removed and recompiled under its name, never run on this one's arguments."""
@@ -125,6 +131,7 @@ def test_another_keys_valid_entry_is_recompiled_not_run(tmp_path, caplog):
     assert _run(sim, batch)[0].from_cache
 
 
+@pytest.mark.slow
 def test_an_entry_that_does_not_take_the_arguments_is_recompiled_not_run(tmp_path, caplog):
     """An entry under this key that was compiled for other arguments (chunks of 600 rows, not 5) is
     removed and recompiled: the call would fail with a TypeError at every run."""
@@ -182,6 +189,7 @@ _CHILD = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_an_entry_runs_in_another_process_after_jaxs_own_cache_served_the_first(tmp_path):
     """JAX's cache holds the program first (a process without this cache compiled it);
     an executable that JAX loads from disk serializes incompletely, so the entry saved

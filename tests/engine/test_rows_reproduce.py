@@ -68,6 +68,7 @@ def _in_a_process(*args, fusion: bool):
     return done.stdout
 
 
+@pytest.mark.slow
 def test_a_chattering_rows_metrics_do_not_depend_on_how_it_is_run():
     # a 1024-row chunk in lax.map sub-chunks against 24 rows in one: 21 of 144 values
     # differed where the loop of one sub-chunk was compiled away

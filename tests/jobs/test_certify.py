@@ -255,6 +255,7 @@ def test_the_search_finds_the_planted_region_and_the_replay_reproduces_it(plante
     assert replay.n_rows == 1 and replay.controllers == ("c",)
 
 
+@pytest.mark.slow
 def test_the_gradient_search_finds_the_planted_region(tmp_path):
     cs = _spec(radii=[], search={"method": "gradient", "starts": 3, "steps": 15,
                                  "learning_rate": 0.1})  # fmt: skip
@@ -273,6 +274,7 @@ def test_the_gradient_search_finds_the_planted_region(tmp_path):
     assert f"In {w.simulations} simulations each" in report.search_sentence(w)
 
 
+@pytest.mark.slow
 def test_enough_rows_find_the_planted_region(tmp_path):
     cs = _spec(epsilon=0.01, delta=0.01, radii=[], search=None)
     assert cs.samples == 459
@@ -292,6 +294,7 @@ def test_enough_rows_find_the_planted_region(tmp_path):
     assert specmod.load(replay["spec"]).n_rows == replay["rows"]
 
 
+@pytest.mark.slow
 def test_the_degradation_curve_reuses_nested_rows(tmp_path):
     cs = _spec(search=None)
     res = certify.run(cs, tmp_path, progress=False)
@@ -346,6 +349,7 @@ def test_the_sequential_certificate_decides_by_its_look():
     assert good.certified and "meets the requirement" in good.statement
 
 
+@pytest.mark.slow
 def test_the_report_and_certificate_json_say_the_same_decision(tmp_path):
     from boundjax.report import certify as report
 

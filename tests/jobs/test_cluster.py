@@ -75,6 +75,7 @@ def test_local_workers_run_on_cores_of_their_own(client):
     assert sorted(map(set, got.values()), key=min) == cluster.core_slots(2)
 
 
+@pytest.mark.slow
 def test_rows_equal_the_local_runner_whatever_the_chunk_size(tmp_path, client):
     path = tmp_path / "spec.toml"
     path.write_text(SPEC)
@@ -91,6 +92,7 @@ def test_rows_equal_the_local_runner_whatever_the_chunk_size(tmp_path, client):
         assert all(d.startswith("tcp://") for d in m.provenance["devices"])
 
 
+@pytest.mark.slow
 def test_a_user_plant_runs_on_workers_without_its_file(tmp_path, client):
     """A python plant's spec carries its file's text: the workers build the class from it
     (the file is moved away before the cluster runs) and the rows equal the local run's."""
@@ -105,6 +107,7 @@ def test_a_user_plant_runs_on_workers_without_its_file(tmp_path, client):
     pd.testing.assert_frame_equal(sweep.frame(out), sweep.frame(tmp_path / "local"))
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_sweep_loses_and_duplicates_nothing(tmp_path, client, long_spec):
     s, _, whole = long_spec
     client = _two_workers(client)
@@ -143,6 +146,7 @@ def _resumes_with_or_without_the_cluster(tmp_path, out, client, long_spec):
         pd.testing.assert_frame_equal(sweep.frame(folder), whole)
 
 
+@pytest.mark.slow
 def test_the_killed_driver_resumes_with_or_without_the_cluster(tmp_path, client, long_spec):
     """``boundjax sweep --cluster local:1`` killed: its worker goes with it; the folder
     resumes on the 2-worker cluster, and (a copy of it) on the local runner, to the same
@@ -230,6 +234,7 @@ cluster.batching = batching
 """
 
 
+@pytest.mark.slow
 def test_a_task_that_raises_is_named_and_the_sweep_stops_keeping_what_was_written(tmp_path, client):
     path = tmp_path / "spec.toml"
     path.write_text(SPEC)

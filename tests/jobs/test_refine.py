@@ -215,6 +215,7 @@ def test_refined_boundary_matches_the_hand_derived_region(job):
     assert (ok != want).sum() <= 2  # the formula is exact: at most a rounding tie
 
 
+@pytest.mark.slow
 def test_rerun_resumes_without_computing(job):
     rspec, result, _, out = job
     again = refine.run(rspec, out, progress=False)

@@ -10,6 +10,7 @@ from boundjax.jobs import reproduce
 from boundjax.report import reproduce as reproduce_report
 
 
+@pytest.mark.slow
 def test_reproduce_writes_everything_and_finds_what_table1_measures(tmp_path):
     res = reproduce.run(n_steps=10_000)
     assert list(tmp_path.iterdir()) == []  # the job writes nothing

@@ -154,6 +154,7 @@ def test_linear_areas_and_failure_classes(linear):
     assert list(df["mode"].unique()) == ["sampled"]
 
 
+@pytest.mark.slow
 def test_map_identical_whatever_the_chunk_size(linear, tmp_path):
     path, out = linear
     spec = roa_config.load(path)

@@ -128,6 +128,7 @@ def test_one_compilation_per_controller(tmp_path):
     assert (df[df.controller == "sign"].row.to_numpy() == np.arange(12)).all()
 
 
+@pytest.mark.slow
 def test_two_device_sharding_gives_the_same_rows(tmp_path):
     s = spec.load(_spec_file(tmp_path))
     sweep.run(s, tmp_path / "one", chunk_size=6, progress=False)
@@ -164,6 +165,7 @@ def test_diverging_rows_are_flagged_and_the_sweep_goes_on(tmp_path):
     assert np.isfinite(df.mae).all()
 
 
+@pytest.mark.slow
 def test_resume_after_kill_matches_an_uninterrupted_run(tmp_path):
     text = SPEC.replace("samples = 6", "samples = 200").replace("n_steps = 120", "n_steps = 800")
     path = _spec_file(tmp_path, text)

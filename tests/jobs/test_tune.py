@@ -114,6 +114,7 @@ def test_forward_and_reverse_mode_agree(prob):
     np.testing.assert_allclose(rev.objective, fwd.objective, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_scenarios_in_chunks_give_the_gradient_of_all_at_once(monkeypatch):
     """Forward mode in chunks of 3 of 7 scenarios (the last padded), reverse mode in chunks
     of 1 (its memory bound): the objective and gradient of every scenario at once."""
@@ -207,6 +208,7 @@ def test_aggregates_mean_cvar_and_smoothed_max():
     np.testing.assert_allclose(w, [0, 0, 0, 1, 0])  # 10 % of 4 rows: the worst one only
 
 
+@pytest.mark.slow
 def test_run_writes_history_result_figures_and_report(tmp_path):
     s = _spec()
     result = tune.run(s, tmp_path, progress=False)
@@ -417,6 +419,7 @@ def test_warnings_q_above_q_max_and_stall(caplog, tmp_path):
     assert "(loop_gain)" in report.read_text() and "(stall)" in report.read_text()
 
 
+@pytest.mark.slow
 def test_the_report_prints_no_nan_inf_or_negative_zero_and_its_figures_carry_units(tmp_path):
     # q from above q_max (warnings), a landscape into the chattering regime (masked
     # gradients), the baselines (a gap that is zero to the printed digits must not print

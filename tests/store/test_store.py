@@ -150,6 +150,7 @@ def test_overwrite_refuses_a_folder_of_someone_elses_files(ref, tmp_path):
     assert (tmp_path / "thesis.tex").exists()
 
 
+@pytest.mark.slow
 def test_a_chunk_listed_twice_or_an_edited_chunk_size_adds_no_rows(ref, done):
     m = json.loads((done / "manifest.json").read_text())
     m["chunks"].append(m["chunks"][0])
@@ -163,6 +164,7 @@ def test_a_chunk_listed_twice_or_an_edited_chunk_size_adds_no_rows(ref, done):
     pd.testing.assert_frame_equal(results.load(done), want)
 
 
+@pytest.mark.slow
 def test_a_second_writer_is_refused_at_once_naming_the_holder(ref, tmp_path):
     out = tmp_path / "busy"
     out.mkdir()
@@ -179,7 +181,10 @@ class Crash(Exception):
 
 
 @pytest.mark.parametrize("step", ["write", "fsync", "rename", "dirsync"])
-@pytest.mark.parametrize("when", [1, 4, 6])
+# the kill after the 4th write in the default suite, the 1st and 6th with -m slow
+@pytest.mark.parametrize(
+    "when", [pytest.param(1, marks=pytest.mark.slow), 4, pytest.param(6, marks=pytest.mark.slow)]
+)
 def test_a_kill_between_any_two_write_steps_loses_nothing(ref, tmp_path, monkeypatch, step, when):
     """Crash at the ``when``-th call of one step of atomic_write, then resume."""
     calls = {"n": 0}
