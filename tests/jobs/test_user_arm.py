@@ -168,4 +168,5 @@ def test_the_shipped_arm_specs_run_every_command(tmp_path):
         spec = str(SWEEPS / argv[1])
         assert cli.main([argv[0], spec, *argv[2:], "--out", str(out), "--no-cache", "-q"]) == 0
         text = (out / "report.md").read_text()
-        assert not [w for w in ("pole", "gravity", "(N)", " N ") if w in text], argv[0]
+        # in the arm's own words (its torques in N m): nothing of the cart-pole's
+        assert not [w for w in ("pole", "gravity", "(N)", " N,", " N;") if w in text], argv[0]
