@@ -222,6 +222,10 @@ def test_toml_blocks_name_known_keys(page, index, code):
         head, _, sub = table.partition(".")
         given = raw.get(head, {}).get(sub, {}) if sub else raw.get(head, {})
         nested = {k for k, v in given.items() if isinstance(v, dict) and f"{table}.{k}" in known}
+        channels = {k for k, v in given.items() if isinstance(v, dict) and k.isdigit()}
+        for k in channels & set(raw.get(table, {}) if table in sweep.paths.SIGNALS else ()):
+            assert set(given[k]) <= set(keys), f"{page}: [{table}.{k}] {set(given[k]) - set(keys)}"
+        nested |= channels if table in sweep.paths.SIGNALS else set()
         assert set(given) - nested <= set(keys), f"{page}: [{table}] {set(given) - set(keys)}"
     if "sim" in raw and "scenario" in raw:
         sweep.parse(raw)

@@ -221,10 +221,11 @@ def estimate_mimo(plant, box, t_range=(0.0, 0.0), law: str = "unit_vector", **kw
     """The bounds a MIMO law names over ``box`` (``order x inputs`` pairs) x ``t_range``:
     "unit_vector": fbar = max ||F||, g_low = min lambda_min(sym G), gbar = max ||G||_2;
     "componentwise": fbar_i = max |F_i|, g_low_i = min G_ii, gbar_ij = max |G_ij| (gbar_ii
-    = max G_ii), as lists. ``kw``: ``estimate``'s (n defaults to what keeps the grid near
-    2 x 10^5 points)."""
+    = max G_ii), as lists. ``kw``: ``estimate``'s (n_t defaults to 9 and n to what keeps the
+    grid near 2 x 10^5 points; the polish finds the extrema between them)."""
     m, dims = inputs(plant), plant.order * inputs(plant)
-    kw.setdefault("n", max(5, min(101, round(2e5 ** (1 / dims)))))
+    kw.setdefault("n_t", 9)
+    kw.setdefault("n", max(5, min(101, round((2e5 / kw["n_t"]) ** (1 / dims)))))
     view = functools.partial(_Entry, plant, order=dims)
     if law == "unit_vector":
         a = estimate(view(kind="norms"), box, t_range, **kw)

@@ -64,117 +64,126 @@ def _maximum(a, b):
     return jax.tree.map(jnp.maximum, a, b)
 
 
-def rollout(sim, scn, Trace):
-    """``simulate.rollout`` for ``inputs(scn.plant) >= 2`` (``scn`` cast to the run's
-    dtype; ``Trace``: ``simulate.Trace``, whose fields here are ``[m]`` per sample)."""
-    plant, ctrl = scn.plant, scn.controller
-    m, order = inputs(plant), plant.order
-    dtype = jnp.dtype(sim.dtype)
-    h, observe = scn.Ts / sim.substeps, sim.flags == "stages"
-    # RK4 with (F, G) carried from stage to stage and on to the next sample, d at the
-    # three distinct stage times (``integrators.rk4_step_carried``), where it applies
-    staged = sim.mode == "sampled" and sim.substeps == 1 and sim.integrator == "rk4"
+class _Loop:
+    """One trajectory's sample loop: the structure (``sim``), the numbers (``scn``, in the
+    run's dtype), the record type (``Trace``) and the signals per channel, taken apart
+    before the loop (``ChannelSines.channel``)."""
 
-    # the signals per channel, taken apart before the loop (``ChannelSines.channel``)
-    refs, dists, noises = ([sig.channel(i) for i in range(m)]
-                           for sig in (scn.reference, scn.disturbance, scn.noise))  # fmt: skip
+    def __init__(self, sim, scn, Trace):
+        self.sim, self.scn, self.Trace = sim, scn, Trace
+        self.plant, self.ctrl = scn.plant, scn.controller
+        self.m, self.order = inputs(scn.plant), scn.plant.order
+        self.dtype = jnp.dtype(sim.dtype)
+        self.h, self.observe = scn.Ts / sim.substeps, sim.flags == "stages"
+        # RK4 with (F, G) carried from stage to stage and on to the next sample, d at the
+        # three distinct stage times (``integrators.rk4_step_carried``), where it applies
+        self.staged = sim.mode == "sampled" and sim.substeps == 1 and sim.integrator == "rk4"
+        self.refs, self.dists, self.noises = (
+            [sig.channel(i) for i in range(self.m)]
+            for sig in (scn.reference, scn.disturbance, scn.noise)
+        )
 
-    def reference(t):  # ref[k][i] = x_{d,i}^(k)(t)
-        return tuple(zip(*(derivatives(r, t, order) for r in refs), strict=True))
+    def reference(self, t):  # ref[k][i] = x_{d,i}^(k)(t)
+        return tuple(zip(*(derivatives(r, t, self.order) for r in self.refs), strict=True))
 
-    def disturbance(t):
-        return tuple(d(t) for d in dists)
+    def disturbance(self, t):
+        return tuple(d(t) for d in self.dists)
 
-    def measured(xs, t):
-        return jnp.stack([*(xs[i] + noises[i](t) for i in range(m)), *xs[m:]])
+    def measured(self, xs, t):
+        m = self.m
+        return jnp.stack([*(xs[i] + self.noises[i](t) for i in range(m)), *xs[m:]])
 
-    def rhs(u, diverged):
+    def fg(self, xs, t):
+        return _fg(self.plant, self.m, xs, t)
+
+    def rhs(self, u, diverged):
+        """``integrate``'s right-hand side with u held (None: continuous, the law at every
+        stage); with ``observe`` also what the flags need there."""
+
         def at(xs, t):
-            F, G = _fg(plant, m, xs, t)
-            d = disturbance(t)
-            if u is None:  # continuous: the law at every stage
-                u_now = ctrl.control((), measured(xs, t), reference(t), t)
-                v = tuple(u_now[i] + d[i] for i in range(m))
+            F, G = self.fg(xs, t)
+            d = self.disturbance(t)
+            if u is None:
+                u_now = self.ctrl.control((), self.measured(xs, t), self.reference(t), t)
+                v = tuple(u_now[i] + d[i] for i in range(self.m))
             else:
-                v = tuple(u[i] + d[i] for i in range(m))
-            rate = _rate(m, xs, F, G, v)
-            if not observe:
+                v = tuple(u[i] + d[i] for i in range(self.m))
+            rate = _rate(self.m, xs, F, G, v)
+            if not self.observe:
                 return rate
-            return rate, (_seen(ctrl, m, xs, F, G, diverged), ctrl.measure(d))
+            return rate, (_seen(self.ctrl, self.m, xs, F, G, diverged), self.ctrl.measure(d))
 
         return at
 
-    def slope(u, diverged):  # rk4_step_carried's: (F, G) prepared, d given
+    def slope(self, u, diverged):
+        """``rk4_step_carried``'s slope: (F, G) prepared, d given."""
+
         def at(xs, fg, d):
-            rate = _rate(m, xs, *fg, tuple(u[i] + d[i] for i in range(m)))
-            return (rate, _seen(ctrl, m, xs, *fg, diverged)) if observe else rate
+            rate = _rate(self.m, xs, *fg, tuple(u[i] + d[i] for i in range(self.m)))
+            return (rate, _seen(self.ctrl, self.m, xs, *fg, diverged)) if self.observe else rate
 
         return at
 
-    def advance(xs, t, u, fg, d, seen, d_abs, diverged):
+    def advance(self, xs, t, u, fg, d, seen, d_abs, diverged):
         """``(xs_next, seen, d_abs, ahead_next)`` over one sample."""
-        if staged:  # d at t + h/2 once for stages 2 and 3, d(t + h) the next sample's d(t)
-            half, end = disturbance(t + 0.5 * h), disturbance(t + h)
-            k1 = _rate(m, xs, *fg, tuple(u[i] + d[i] for i in range(m)))
+        m, h, sim, ctrl = self.m, self.h, self.sim, self.ctrl
+        k1 = _rate(m, xs, *fg, tuple(u[i] + d[i] for i in range(m)))
+        if self.staged:  # d at t + h/2 once for stages 2 and 3; d(t + h) the next d(t)
+            half, end = self.disturbance(t + 0.5 * h), self.disturbance(t + h)
             xs_next, seen_next, fg_next = rk4_step_carried(
-                slope(u, diverged), lambda z, tt: _fg(plant, m, z, tt), xs, t, h, k1,
-                (half, end), observed=seen if observe else None, maximum=_maximum,
+                self.slope(u, diverged), self.fg, xs, t, h, k1, (half, end),
+                observed=seen if self.observe else None, maximum=_maximum,
             )  # fmt: skip
-            if observe:
+            if self.observe:
                 seen = seen_next
                 d_abs = jnp.maximum(d_abs, jnp.maximum(ctrl.measure(half), ctrl.measure(end)))
             return xs_next, seen, d_abs, (fg_next, end)
         continuous = sim.mode == "continuous"
-        fn = rhs(None if continuous else u, diverged)
-        k1 = None if continuous else _rate(m, xs, *fg, tuple(u[i] + d[i] for i in range(m)))
-        observed = (seen, d_abs) if observe else None
-        out = integrate(fn, xs, t, h, sim.substeps, sim.integrator, k1=k1, observed=observed,
-                        maximum=_maximum)  # fmt: skip
-        xs_next, (seen, d_abs) = out if observe else (out, (seen, d_abs))
+        fn = self.rhs(None if continuous else u, diverged)
+        observed = (seen, d_abs) if self.observe else None
+        k1 = None if continuous else k1
+        out = integrate(
+            fn, xs, t, h, sim.substeps, sim.integrator, k1=k1, observed=observed, maximum=_maximum
+        )
+        xs_next, (seen, d_abs) = out if self.observe else (out, (seen, d_abs))
         return xs_next, seen, d_abs, ()
 
-    def sample(carry, k):
-        xs, acc, chans, seen_max, ahead = carry
-        t = k * scn.Ts
-        x = jnp.stack(xs)
-        ref = reference(t)
-        fg, d = ahead if staged else (_fg(plant, m, xs, t), disturbance(t))
-        u = ctrl.control((), measured(xs, t), ref, t)
-        seen = _maximum(seen_max, _seen(ctrl, m, xs, *fg, acc.diverged))
-        d_abs = ctrl.measure(d)
-        xs_next, seen, d_abs, ahead_next = advance(xs, t, u, fg, d, seen, d_abs, acc.diverged)
-        e = channel_errors(x, ref, m, 1)[0]
-        us = tuple(u[i] for i in range(m))
+    def accumulate(self, acc, chans, t, e, us, seen, d_abs, ref):
+        """The norm accumulator and the channels' with the sample at t."""
+        order, ctrl, scn = self.order, self.ctrl, self.scn
         common = dict(t=t, Ts=scn.Ts, band=scn.band, transient=scn.transient)
         levels = seen[len(seen) - order + 1 :] if order > 1 else ()
-        pair_seen = ((seen[0], levels[0] if levels else jnp.zeros((), dtype)), (seen[1], seen[2]))
+        x2 = levels[0] if levels else jnp.zeros((), self.dtype)
+        pair_seen = ((seen[0], x2), (seen[1], seen[2]))
         if order >= 3:
             pair_seen = (*pair_seen, tuple(levels[1:]))
         norms = tuple(ctrl.measure(ref[k]) for k in range(1, len(ref)))
-        acc = M.update(
-            acc, e=norm2(e), u=norm2(us), seen=pair_seen, d_abs=d_abs, xd1=norms[0],
-            xd2=norms[1], xd_higher=norms[2:], **common,
-        )  # fmt: skip
+        signals = dict(d_abs=d_abs, xd1=norms[0], xd2=norms[1], xd_higher=norms[2:], **common)
+        acc = M.update(acc, e=norm2(e), u=norm2(us), seen=pair_seen, **signals)
+        # a channel's accumulator keeps its own (unused) plant maxima
         chans = tuple(
-            M.update(
-                c,
-                e=e[i],
-                u=us[i],
-                seen=c_seen(c),
-                d_abs=d_abs,
-                xd1=norms[0],
-                xd2=norms[1],
-                xd_higher=norms[2:],
-                **common,
-            )  # fmt: skip
+            M.update(c, e=e[i], u=us[i], seen=_own_seen(c, order), **signals)
             for i, c in enumerate(chans)
         )
-        ok = functools.reduce(
-            jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in (*xs_next, u)], jnp.array(True)
+        return acc, chans
+
+    def sample(self, carry, k):
+        """The scan body: ``(xs, acc, chans, seen, ahead), k -> (...), Trace``."""
+        xs, acc, chans, seen_max, ahead = carry
+        m, ctrl = self.m, self.ctrl
+        t = k * self.scn.Ts
+        x = jnp.stack(xs)
+        ref = self.reference(t)
+        fg, d = ahead if self.staged else (self.fg(xs, t), self.disturbance(t))
+        u = ctrl.control((), self.measured(xs, t), ref, t)
+        seen = _maximum(seen_max, _seen(ctrl, m, xs, *fg, acc.diverged))
+        xs_next, seen, d_abs, ahead_next = self.advance(
+            xs, t, u, fg, d, seen, ctrl.measure(d), acc.diverged
         )
-        x_max = jnp.broadcast_to(jnp.asarray(scn.x_max), (len(xs_next),))
-        for i, a in enumerate(xs_next):
-            ok = ok & (jnp.abs(a) <= x_max[i])
+        e = channel_errors(x, ref, m, 1)[0]
+        acc, chans = self.accumulate(acc, chans, t, e, tuple(u[i] for i in range(m)), seen,
+                                     d_abs, ref)  # fmt: skip
+        ok = _finite_inside((*xs_next, u), xs_next, self.scn.x_max)
         acc = M.mark_diverged(acc, ~ok)
         chans = tuple(M.mark_diverged(c, ~ok) for c in chans)
         keep = acc.diverged  # a frozen trajectory keeps its state and what was evaluated there
@@ -182,23 +191,45 @@ def rollout(sim, scn, Trace):
             lambda a, b: jnp.where(keep, a, b), (xs, ahead), (xs_next, ahead_next)
         )
         s = ctrl.surface(x, ref)
-        record = Trace(t=t, x=x, xd=jnp.stack(ref[0]), e=jnp.stack(e), s=s, u=u, V=ctrl.lyapunov(s))
+        record = self.Trace(
+            t=t, x=x, xd=jnp.stack(ref[0]), e=jnp.stack(e), s=s, u=u, V=ctrl.lyapunov(s)
+        )
         return (xs_next, acc, chans, seen, ahead_next), record
 
-    def c_seen(c):  # a channel's accumulator keeps its own (unused) plant maxima
-        return (c.f_x2, c.g, c.x_higher) if order >= 3 else (c.f_x2, c.g)
+    def carry0(self):
+        m, order, dtype = self.m, self.order, self.dtype
+        xs0 = tuple(self.scn.x0[i] for i in range(order * m))
+        acc0 = M.init(dtype, order)
+        t0 = jnp.zeros((), dtype)
+        fg0 = self.fg(xs0, t0)
+        n_seen = len(_seen(self.ctrl, m, xs0, *fg0, jnp.array(False)))
+        ahead0 = (fg0, self.disturbance(t0)) if self.staged else ()
+        return (xs0, acc0, (acc0,) * m, (jnp.full((), -INF, dtype),) * n_seen, ahead0)
 
-    body = jax.checkpoint(sample) if sim.checkpoint else sample
-    xs0 = tuple(scn.x0[i] for i in range(order * m))
-    acc0 = M.init(dtype, order)
-    t0 = jnp.zeros((), dtype)
-    fg0 = _fg(plant, m, xs0, t0)
-    n_seen = len(_seen(ctrl, m, xs0, *fg0, jnp.array(False)))
-    ahead0 = (fg0, disturbance(t0)) if staged else ()
-    carry0 = (xs0, acc0, (acc0,) * m, (jnp.full((), -INF, dtype),) * n_seen, ahead0)
-    ks = jnp.arange(sim.n_steps, dtype=dtype)
+
+def _own_seen(c: M.Accumulator, order: int) -> tuple:
+    return (c.f_x2, c.g, c.x_higher) if order >= 3 else (c.f_x2, c.g)
+
+
+def _finite_inside(values, xs, x_max):
+    """Every value finite and every state component within x_max (one or per state)."""
+    ok = functools.reduce(
+        jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in values], jnp.array(True)
+    )
+    bound = jnp.broadcast_to(jnp.asarray(x_max), (len(xs),))
+    for i, a in enumerate(xs):
+        ok = ok & (jnp.abs(a) <= bound[i])
+    return ok
+
+
+def rollout(sim, scn, Trace):
+    """``simulate.rollout`` for ``inputs(scn.plant) >= 2`` (``scn`` cast to the run's
+    dtype; ``Trace``: ``simulate.Trace``, whose fields here are ``[m]`` per sample)."""
+    loop = _Loop(sim, scn, Trace)
+    body = jax.checkpoint(loop.sample) if sim.checkpoint else loop.sample
+    ks = jnp.arange(sim.n_steps, dtype=loop.dtype)
     if sim.trace_every == 0:
-        (_, acc, chans, seen, _), _ = jax.lax.scan(lambda c, k: (body(c, k)[0], None), carry0, ks)
+        carry, _ = jax.lax.scan(lambda c, k: (body(c, k)[0], None), loop.carry0(), ks)
         trace = None
     else:
 
@@ -206,9 +237,9 @@ def rollout(sim, scn, Trace):
             carry, recs = jax.lax.scan(body, carry, kb)
             return carry, jax.tree.map(lambda r: r[0], recs)
 
-        (_, acc, chans, seen, _), trace = jax.lax.scan(
-            block, carry0, ks.reshape(-1, sim.trace_every)
-        )
+        blocks = ks.reshape(-1, sim.trace_every)
+        carry, trace = jax.lax.scan(block, loop.carry0(), blocks)
+    _, acc, chans, seen, _ = carry
     return _finalize(scn, acc, chans, seen), trace
 
 
