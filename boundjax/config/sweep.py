@@ -146,10 +146,6 @@ class SweepSpec:
     def order(self) -> int:
         return plant_type(self.raw["plant"]).order
 
-    @property
-    def inputs(self) -> int:
-        return plant_type(self.raw["plant"]).inputs
-
     def controller_type(self, name: str) -> str:
         return self.raw["controllers"][name]["type"]
 
@@ -378,7 +374,7 @@ def _signal(sec: str, given: Any, inputs: int) -> dict:
     return out
 
 
-def channel_table(table: dict, channel: int) -> dict:
+def _channel_table(table: dict, channel: int) -> dict:
     """The sines of one channel: a signal table's keys with its ``[SEC.K]`` table's."""
     base = {k: val for k, val in table.items() if k in SINE_KEYS}
     return {**base, **table.get(str(channel), {})}
@@ -436,7 +432,7 @@ def _sines(table: dict, inputs: int):
     if inputs == 1:
         return Sines(**{k: np.asarray(x, float) if isinstance(x, list) else x
                         for k, x in table.items()})  # fmt: skip
-    per = [channel_table(table, i) for i in range(inputs)]
+    per = [_channel_table(table, i) for i in range(inputs)]
     own = [max([len(x) for x in c.values() if isinstance(x, list)] or [1]) for c in per]
     terms = max(own)
     fields = {}
