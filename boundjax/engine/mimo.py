@@ -194,19 +194,26 @@ def componentwise_gain(order, *, beta=None, fbar, g_low, gbar, eps, delta, nu, c
     return jnp.where(spectral_radius(M)[..., None] < 1.0, K, jnp.nan)
 
 
+def _xp(*arrays):
+    """NumPy for NumPy inputs (a spec's check starts no JAX backend), else jax.numpy."""
+    return np if all(isinstance(a, np.ndarray | float | int) for a in arrays) else jnp
+
+
 def coupling(gbar, g_low):
     """M_ij = gbar_ij / g_low_j off the diagonal, 0 on it (``componentwise_gain``)."""
-    gbar, g_low = jnp.asarray(gbar), jnp.asarray(g_low)
+    xp = _xp(gbar, g_low)
+    gbar, g_low = xp.asarray(gbar), xp.asarray(g_low)
     m = g_low.shape[-1]
-    return jnp.where(jnp.eye(m, dtype=bool), 0.0, gbar / g_low[..., None, :])
+    return xp.where(xp.eye(m, dtype=bool), 0.0, gbar / g_low[..., None, :])
 
 
 def spectral_radius(M):
     """rho(M), the largest |eigenvalue| (closed form for m = 2: sqrt(M12 M21))."""
-    M = jnp.asarray(M)
+    xp = _xp(M)
+    M = xp.asarray(M)
     if M.shape[-1] == 2:
-        return jnp.sqrt(jnp.abs(M[..., 0, 1] * M[..., 1, 0]))
-    return jnp.max(jnp.abs(jnp.linalg.eigvals(M)), axis=-1)
+        return xp.sqrt(xp.abs(M[..., 0, 1] * M[..., 1, 0]))
+    return xp.max(xp.abs(xp.linalg.eigvals(M)), axis=-1)
 
 
 @pytree_dataclass
@@ -271,8 +278,7 @@ class ComponentwiseController(_Multi, BoundController):
                 "accepted: gbar_ii >= g_low_i (g_low_i <= G_ii <= gbar_ii)"
             )
         if self.gain is None and not np.any(np.isnan(gbar)):
-            off = np.where(np.eye(m, dtype=bool), 0.0, gbar / g_low[..., None, :])
-            rho = float(np.max(np.abs(np.linalg.eigvals(off))))
+            rho = float(np.max(spectral_radius(coupling(gbar, g_low))))
             if rho >= 1.0:
                 raise ValueError(
                     f"{where}: the componentwise design is infeasible: rho(M) = {rho:.4g} >= 1 "
