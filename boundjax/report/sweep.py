@@ -202,12 +202,11 @@ def fixed_lines(spec) -> list:
         common = {k: v for k, v in raw[s].items() if not k.isdigit()}
         text = _params_text(s, common, swept, plant)
         for ch in sorted(k for k in raw[s] if k.isdigit()):  # [SEC.C] of an m-input plant
-            own = {k: v for k, v in raw[s][ch].items()}
             prefix = f"{s}.{ch}"
             shown = "; ".join(
                 f"{k} = " + ("swept" if f"{prefix}.{k}" in swept
                              else _with_unit(v, units.field_unit(f"{s}.{k}", plant)))
-                for k, v in own.items()
+                for k, v in raw[s][ch].items()
             )  # fmt: skip
             text += f"; channel {ch}: {shown}"
         lines.append(f"- {s}: {text}")
