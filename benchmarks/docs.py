@@ -220,6 +220,12 @@ MEANINGS = {
         "delta_higher": ("", "", "delta_3..delta_n: bounds of |x_d^(k)| (order >= 3)"),
         "nu_higher": ("", "", "nu_2..nu_(n-1): bounds of |y^(k)| (order >= 3)"),
         "switching": ('"sign", "tanh", "sat"', "", "sigma(s) of the law"),
+        "law": (
+            '"unit_vector", "componentwise"',
+            "",
+            "the law of a plant with several inputs, and a key of its tables only "
+            "([mimo.md](mimo.md))",
+        ),
         "q": ("", "", "tanh(q s)"),
         "phi": ("", "", "sat(s / phi)"),
     },
@@ -340,7 +346,7 @@ def _controller_rows(ctype) -> list:
     from boundjax.config.registry import REQUIRED
 
     name = ctype.name
-    defaults = ctype.defaults()
+    defaults = ctype.defaults(2, inputs=2)  # with the keys of a plant with several inputs
     rows = []
     for key, default in defaults.items():
         accepted, unit, meaning = MEANINGS[name].get(key, ("", "", ""))
@@ -348,7 +354,7 @@ def _controller_rows(ctype) -> list:
             meaning = _order_meaning(key)
         if not meaning:
             meaning = "MISSING"
-        if not accepted and key not in ctype.options:
+        if not accepted and key not in ctype.choices(2):
             cfg = {**defaults, "switching": "tanh" if key == "q" else "sat"}
             accepted = ctype.range(key, cfg).text
         if default is REQUIRED and key not in getattr(ctype, "required", ()):
