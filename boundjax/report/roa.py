@@ -903,16 +903,29 @@ def _size_section(result: RoaResult) -> list:
     return lines
 
 
-def _maps_section(figures: list) -> list:
-    return [
-        "## Maps",
-        "",
+def _maps_section(figures: list, several_inputs: bool = False) -> list:
+    overlay = (
         "Overlay (bound controllers, states at t = 0): white, "
         "g >= g_low; magenta dash-dot, where K covers |f| + delta + g eps pointwise "
         "(the theorem's inequality); black dashed, where the law's |u|max can still "
         "balance |f| (necessary for recovery); cyan, |f| <= fbar and |y^(k)| <= nu_k "
         "where stated. A success outside the first two sets is not explained by "
-        "the theorem.",
+        "the theorem."
+    )
+    if several_inputs:  # the unit-vector law's measures (docs/mimo.md)
+        overlay = (
+            "Overlay (bound controllers, states at t = 0, in norms over the inputs): "
+            "white, lambda_min(sym G) >= g_low (G_ii >= g_low_i for the componentwise "
+            "law); magenta dash-dot, where K covers ||F|| + delta + ||G|| eps pointwise "
+            "(the unit-vector theorem's inequality); black dashed, where lambda_min(sym G) "
+            "||u||max - ||G|| eps >= ||F|| (necessary for recovery); cyan, ||F|| <= fbar "
+            "and ||y^(k)|| <= nu_k where stated. A success outside the first two sets is "
+            "not explained by the theorem."
+        )
+    return [
+        "## Maps",
+        "",
+        overlay,
         "",
         *(f"![]({f})" for f in figures if "/area" not in f and "/study" not in f),
         "",
@@ -944,7 +957,8 @@ def write_report(result: RoaResult, out: Path, figures: list, figures_s: float =
     if result.spec.claim:
         lines += _claim_section(result)
     lines += _limits_section(result.frame, result.spec)
-    lines += _maps_section(figures)
+    plant = result.spec.base.nominal(result.spec.base.controllers[0]).plant
+    lines += _maps_section(figures, plants.inputs(plant) > 1)
     lines += _companion_sections(result.companions)
     path = Path(out) / "report.md"
     path.write_text("\n".join(lines))
