@@ -194,3 +194,25 @@ def unit_vector_loop(
         "mae": en.mean(0), "max_abs_e": en.max(0),
         "rmse": np.sqrt((en * en).mean(0)), "peak_u": un.max(0),
     }  # fmt: skip
+
+
+def arm_lagrange(m2=1.0, m1=1.0, l1=1.0, lc1=0.5, lc2=0.5, I1=1.0, I2=1.0, a=9.8):
+    """(F, G) of the planar elbow arm, ``x [B, 4] -> [B, 2], [B, 2, 2]``, from Lagrange's
+    equations written here (Spong, Hutchinson and Vidyasagar, Section 7.4; defaults the
+    Acrobot's links): M q'' + C q' + grav = u + d, so G = M^-1, F = -M^-1 (C q' + grav).
+    For ``unit_vector_loop``, independent of the engine's arm."""
+
+    def parts(x):
+        q1, q2, w1, w2 = x.T
+        c2, h = np.cos(q2), -m2 * l1 * lc2 * np.sin(q2)
+        M = np.empty((len(x), 2, 2))
+        M[:, 0, 0] = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * c2) + I1 + I2
+        M[:, 0, 1] = M[:, 1, 0] = m2 * (lc2**2 + l1 * lc2 * c2) + I2
+        M[:, 1, 1] = m2 * lc2**2 + I2
+        Cq = np.stack([h * w2 * w1 + h * (w1 + w2) * w2, -h * w1 * w1], axis=-1)
+        g2 = m2 * lc2 * a * np.cos(q1 + q2)
+        grav = np.stack([(m1 * lc1 + m2 * l1) * a * np.cos(q1) + g2, g2], axis=-1)
+        Minv = np.linalg.inv(M)
+        return -np.einsum("bij,bj->bi", Minv, Cq + grav), Minv
+
+    return (lambda x, t: parts(x)[0]), (lambda x, t: parts(x)[1])

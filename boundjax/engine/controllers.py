@@ -336,10 +336,13 @@ class BoundController(Controller):
         ok = jnp.asarray(self.lumped_gain()) >= need * (1.0 - 1e-6)  # rounding of K
         return jnp.where(jnp.isnan(need), jnp.nan, jnp.where(ok, 1.0, 0.0))
 
+    def loop_terms(self, plant) -> tuple:
+        """(g, K, g_low) of ``sampled_loop_gain`` at the nominal state x = 0, t = 0."""
+        return plant.g(jnp.zeros(plant.order), 0.0), self.lumped_gain(), self.g_low
+
     def loop_gain(self, plant, Ts):
         """The sampled loop gain at the nominal state x = 0, t = 0 (see sampled_loop_gain)."""
-        g = plant.g(jnp.zeros(plant.order), 0.0)
-        return sampled_loop_gain(Ts, g, self.lumped_gain(), self.g_low, self.switching.slope())
+        return sampled_loop_gain(Ts, *self.loop_terms(plant), self.switching.slope())
 
     def init(self, x0):
         return ()

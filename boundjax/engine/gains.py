@@ -14,7 +14,7 @@ Example:
     >>> import jax; jax.config.update("jax_enable_x64", True)
     >>> from boundjax.engine import examples
     >>> scn, sim = examples.example2("tanh", n_steps=10)
-    >>> lg = loop_gain(scn.plant, scn.controller, scn.Ts, order=2)
+    >>> lg = loop_gain(scn.plant, scn.controller, scn.Ts)
     >>> round(lg.per_q, 5), round(lg.q_max, 2)
     (0.03902, 51.25)
 """
@@ -131,22 +131,11 @@ def switching_slope(switching) -> float:
     return float(switching.slope())
 
 
-def loop_gain(plant, controller, Ts, order: int) -> LoopGain:
-    """``LoopGain`` of a bound controller on ``plant`` with sample time ``Ts`` (``order``:
-    the state's length); an m-input plant's g is ||G(0, 0)||_2, and K / g_low the largest
-    channel's."""
-    from boundjax.engine.plants import f_and_g, inputs
-
-    if inputs(plant) > 1:
-        G = np.asarray(f_and_g(plant, np.zeros(order), 0.0)[1], float)
-        g = float(np.linalg.norm(G, 2))
-        K_i = np.broadcast_to(np.asarray(controller.lumped_gain(), float), (len(G),))
-        low_i = np.broadcast_to(np.asarray(controller.g_low, float), (len(G),))
-        i = int(np.argmax(K_i / low_i))
-        K, g_low = float(K_i[i]), float(low_i[i])
-    else:
-        g = float(plant.g(np.zeros(order), 0.0))
-        K, g_low = float(controller.lumped_gain()), float(controller.g_low)
+def loop_gain(plant, controller, Ts) -> LoopGain:
+    """``LoopGain`` of a bound controller on ``plant`` with sample time ``Ts``, from the
+    controller's own ``loop_terms`` (an m-input plant's g is ||G(0, 0)||_2, and K / g_low
+    the largest channel's)."""
+    g, K, g_low = (float(v) for v in controller.loop_terms(plant))
     Ts = float(Ts)
     per_q = Ts * g * K / g_low
     return LoopGain(

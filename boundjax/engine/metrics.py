@@ -14,6 +14,7 @@ import dataclasses
 import functools
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 
 from boundjax.engine import pairs
@@ -256,6 +257,19 @@ def update(acc: Accumulator, *, t, Ts, e, u, seen, d_abs, xd1, xd2, band, transi
             mx_abs(a, jnp.abs(x)) for a, x in zip(acc.xd_higher, xd_higher, strict=True)
         ),
     )
+
+
+def healthy(values, xs, x_max):
+    """Whether every leaf of ``values`` is finite and every state component of ``xs``
+    within ``x_max`` (one bound, or one per state): a sample that is not diverged
+    (``mark_diverged``)."""
+    leaves = jax.tree.leaves(values)
+    ok = functools.reduce(
+        jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in leaves], jnp.array(True)
+    )
+    bound = jnp.broadcast_to(jnp.asarray(x_max), (len(xs),))
+    inside = [jnp.abs(a) <= bound[i] for i, a in enumerate(xs)]
+    return functools.reduce(jnp.logical_and, inside, ok)
 
 
 def mark_diverged(acc: Accumulator, diverged) -> Accumulator:

@@ -24,7 +24,7 @@ from typing import Any, ClassVar
 import jax.numpy as jnp
 import numpy as np
 
-from boundjax.engine.controllers import BoundController, required_gain, sampled_loop_gain
+from boundjax.engine.controllers import BoundController, required_gain
 from boundjax.engine.plants import f_and_g
 from boundjax.engine.pytree import pytree_dataclass, static
 from boundjax.engine.ranges import STATED_NON_NEGATIVE, STATED_POSITIVE, Range
@@ -93,13 +93,14 @@ class _Multi:
         """V = ||s||^2 / 2."""
         return 0.5 * jnp.sum(s * s, axis=-1)
 
-    def loop_gain(self, plant, Ts):
-        """Ts ||G||_2 (K / g_low) sigma'(0) at x = 0, t = 0 (the SISO loop gain, with
-        ||G|| for g; the largest channel's for the componentwise law)."""
+    def loop_terms(self, plant) -> tuple:
+        """(||G||_2, K, g_low) at x = 0, t = 0: the SISO loop gain's terms with ||G|| for
+        g, and the channel with the largest K_i / g_low_i for the componentwise law."""
         _, G = f_and_g(plant, jnp.zeros(plant.order * self.inputs), 0.0)
-        K_over = jnp.max(jnp.asarray(self.lumped_gain()) / jnp.asarray(self.g_low))
-        norm_G = jnp.sqrt(g_measures(G)[1])
-        return sampled_loop_gain(Ts, norm_G, K_over, 1.0, self.switching.slope())
+        K = jnp.broadcast_to(jnp.asarray(self.lumped_gain()), (self.inputs,))
+        g_low = jnp.broadcast_to(jnp.asarray(self.g_low), (self.inputs,))
+        i = jnp.argmax(K / g_low)
+        return jnp.sqrt(g_measures(G)[1]), K[i], g_low[i]
 
 
 @pytree_dataclass

@@ -1,15 +1,15 @@
-"""The rollout of a plant with m >= 2 inputs (``simulate.rollout`` dispatches here).
+"""The sample step of a plant with m >= 2 inputs (``Loop``; ``simulate.rollout`` scans it).
 
-The SISO rollout stays the compiled program it is; this one has the same structure
-(``lax.scan`` over samples, the state carried as ``order m`` scalar components, every
-integrator and mode, divergence frozen per row) without the SISO kernel's carried RK4
-stages. Signals are ``[m]``: the reference x_d(t) (its derivatives by autodiff, per
-channel), the disturbance d(t) and the sensor noise added to y_1..y_m.
+The SISO step stays the compiled program it is; this one has its structure (the state
+carried as ``order m`` scalar components, every integrator and mode, RK4 with (F, G)
+carried through its stages, divergence frozen per row) with a carry of its own. Signals
+are ``[m]``: the reference x_d(t) (its derivatives by autodiff, per channel), the
+disturbance d(t) and the sensor noise added to y_1..y_m.
 
 Metrics (``metrics.ChannelMetrics``): the SISO columns on the Euclidean norms of e and u
 (``mae`` = mean ||e||, ``max_abs_e`` = max ||e||, ``peak_u`` = max ||u||, ``energy``
 = sum_k ||u_k||^2 Ts; ``tv_u`` and ``sign_changes`` summed over the inputs), and per
-channel ``NAME_i``. The assumption extremes are taken in the law's norm (``norm``:
+channel ``NAME_i``. The assumption extremes are taken in the law's norm (``measure``:
 Euclidean for the unit-vector law, the largest component for the componentwise law):
 ``max_abs_f`` of F, ``min_g`` / ``max_g`` of G (``plant_measures``), ``max_abs_d``,
 ``max_abs_x2`` (of y'), ``max_abs_x3..`` (y'', ...).
@@ -18,7 +18,6 @@ Euclidean for the unit-vector law, the largest component for the componentwise l
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -64,7 +63,7 @@ def _maximum(a, b):
     return jax.tree.map(jnp.maximum, a, b)
 
 
-class _Loop:
+class Loop:
     """One trajectory's sample loop: the structure (``sim``), the numbers (``scn``, in the
     run's dtype), the record type (``Trace``) and the signals per channel, taken apart
     before the loop (``ChannelSines.channel``)."""
@@ -183,7 +182,7 @@ class _Loop:
         e = channel_errors(x, ref, m, 1)[0]
         acc, chans = self.accumulate(acc, chans, t, e, tuple(u[i] for i in range(m)), seen,
                                      d_abs, ref)  # fmt: skip
-        ok = _finite_inside((*xs_next, u), xs_next, self.scn.x_max)
+        ok = M.healthy((xs_next, u), xs_next, self.scn.x_max)
         acc = M.mark_diverged(acc, ~ok)
         chans = tuple(M.mark_diverged(c, ~ok) for c in chans)
         keep = acc.diverged  # a frozen trajectory keeps its state and what was evaluated there
@@ -195,6 +194,11 @@ class _Loop:
             t=t, x=x, xd=jnp.stack(ref[0]), e=jnp.stack(e), s=s, u=u, V=ctrl.lyapunov(s)
         )
         return (xs_next, acc, chans, seen, ahead_next), record
+
+    def finish(self, carry) -> M.ChannelMetrics:
+        """The metrics of the scan's last carry."""
+        _, acc, chans, seen, _ = carry
+        return _finalize(self.scn, acc, chans, seen)
 
     def carry0(self):
         m, order, dtype = self.m, self.order, self.dtype
@@ -209,38 +213,6 @@ class _Loop:
 
 def _own_seen(c: M.Accumulator, order: int) -> tuple:
     return (c.f_x2, c.g, c.x_higher) if order >= 3 else (c.f_x2, c.g)
-
-
-def _finite_inside(values, xs, x_max):
-    """Every value finite and every state component within x_max (one or per state)."""
-    ok = functools.reduce(
-        jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in values], jnp.array(True)
-    )
-    bound = jnp.broadcast_to(jnp.asarray(x_max), (len(xs),))
-    for i, a in enumerate(xs):
-        ok = ok & (jnp.abs(a) <= bound[i])
-    return ok
-
-
-def rollout(sim, scn, Trace):
-    """``simulate.rollout`` for ``inputs(scn.plant) >= 2`` (``scn`` cast to the run's
-    dtype; ``Trace``: ``simulate.Trace``, whose fields here are ``[m]`` per sample)."""
-    loop = _Loop(sim, scn, Trace)
-    body = jax.checkpoint(loop.sample) if sim.checkpoint else loop.sample
-    ks = jnp.arange(sim.n_steps, dtype=loop.dtype)
-    if sim.trace_every == 0:
-        carry, _ = jax.lax.scan(lambda c, k: (body(c, k)[0], None), loop.carry0(), ks)
-        trace = None
-    else:
-
-        def block(carry, kb):
-            carry, recs = jax.lax.scan(body, carry, kb)
-            return carry, jax.tree.map(lambda r: r[0], recs)
-
-        blocks = ks.reshape(-1, sim.trace_every)
-        carry, trace = jax.lax.scan(block, loop.carry0(), blocks)
-    _, acc, chans, seen, _ = carry
-    return _finalize(scn, acc, chans, seen), trace
 
 
 def _norms(ctrl, acc: M.Accumulator) -> M.Accumulator:
@@ -259,7 +231,7 @@ def _norms(ctrl, acc: M.Accumulator) -> M.Accumulator:
 def _finalize(scn, acc, chans, seen) -> M.ChannelMetrics:
     ctrl = scn.controller
     acc = _norms(ctrl, acc)
-    bounds = ctrl.bounds()
+    bounds = stated = ctrl.bounds()
     ratios = len(seen) >= 6 and ctrl.law == "componentwise"
     if ratios:  # entry bounds: flags from the ratios to them (each bound 1)
         bounds = {**bounds, "fbar": jnp.nan, "g_low": jnp.nan, "gbar": jnp.nan}
@@ -273,7 +245,6 @@ def _finalize(scn, acc, chans, seen) -> M.ChannelMetrics:
     fields["sign_changes"] = sum(p.sign_changes for p in per)
     if ratios:
         unknown = ~(jnp.isfinite(seen[0]) & jnp.isfinite(seen[1]) & jnp.isfinite(seen[2]))
-        stated = ctrl.bounds()
 
         def one(name):  # 1 where every entry of the bound is stated, else NaN
             return jnp.where(jnp.any(jnp.isnan(jnp.asarray(stated[name]))), jnp.nan, 1.0)

@@ -60,10 +60,7 @@ class ChannelSines(Sines):
     """
 
     def __call__(self, t):
-        terms = jnp.asarray(self.amplitude) * fastmath.sin(
-            jnp.asarray(self.omega) * t + jnp.asarray(self.phase)
-        )
-        return self.offset + (jnp.sum(terms, axis=0) if terms.ndim == 2 else terms)
+        return jnp.stack([self.channel(i)(t) for i in range(jnp.shape(self.offset)[-1])])
 
     def channel(self, i: int) -> Sines:
         """Channel i's sines as one ``Sines`` (a rollout takes them apart before its loop:

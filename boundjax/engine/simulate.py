@@ -227,13 +227,6 @@ def _rhs_continuous(scn, diverged, observe: bool):
     return rhs
 
 
-def _finite(tree):
-    leaves = jax.tree.leaves(tree)
-    return functools.reduce(
-        jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in leaves], jnp.array(True)
-    )
-
-
 def _staged(sim: Sim) -> bool:
     """Whether the sampled rollout runs ``rk4_step_carried``: d evaluated ahead at RK4's
     later stage times (t + h/2, t + h), (f, g) carried from stage to stage and on to the
@@ -361,10 +354,7 @@ def _sample(sim: Sim, scn: Scenario):
                 xd_higher=ref[3:],
             )
         with jax.named_scope("divergence"):
-            ok = _finite((xs_next, c_next, u))
-            x_max = jnp.broadcast_to(jnp.asarray(scn.x_max), (len(xs_next),))  # one or per state
-            inside = [jnp.abs(a) <= x_max[i] for i, a in enumerate(xs_next)]
-            ok = functools.reduce(jnp.logical_and, inside, ok)
+            ok = M.healthy((xs_next, c_next, u), xs_next, scn.x_max)
             acc = M.mark_diverged(acc, ~ok)
             keep = acc.diverged
             if fg_next is not None:  # a frozen trajectory keeps the (f, g) of the state it kept
@@ -378,7 +368,7 @@ def _sample(sim: Sim, scn: Scenario):
             ahead = _ahead(sim, scn, xs_next, (k + 1) * Ts, ahead, fg_next)
         return (xs_next, c_next, acc, ahead), record
 
-    return jax.checkpoint(sample) if sim.checkpoint else sample
+    return sample
 
 
 def rollout(sim: Sim, scn: Scenario):
@@ -395,15 +385,19 @@ def rollout(sim: Sim, scn: Scenario):
     check_dtype(sim)  # at trace time: a float64 Sim never runs in float32 unsaid
     dtype = jnp.dtype(sim.dtype)
     scn = jax.tree.map(lambda a: jnp.asarray(a, dtype), scn)
-    if inputs(scn.plant) > 1:  # its own program: the SISO kernel stays as it is
-        return mimo_rollout.rollout(sim, scn, Trace)
-    sample = _sample(sim, scn)
-    xs0 = _split(scn.x0)
-    ahead0 = _ahead(sim, scn, xs0, jnp.zeros((), dtype), None)
-    carry0 = (xs0, scn.controller.init(scn.x0), M.init(dtype, scn.plant.order), ahead0)
+    if inputs(scn.plant) > 1:  # its own step: the SISO kernel stays as it is
+        loop = mimo_rollout.Loop(sim, scn, Trace)
+        sample, carry0, finish = loop.sample, loop.carry0(), loop.finish
+    else:
+        sample = _sample(sim, scn)
+        xs0 = _split(scn.x0)
+        ahead0 = _ahead(sim, scn, xs0, jnp.zeros((), dtype), None)
+        carry0 = (xs0, scn.controller.init(scn.x0), M.init(dtype, scn.plant.order), ahead0)
+        finish = functools.partial(_finish, scn)
+    sample = jax.checkpoint(sample) if sim.checkpoint else sample
     ks = jnp.arange(sim.n_steps, dtype=dtype)
     if sim.trace_every == 0:
-        (_, _, acc, _), _ = jax.lax.scan(lambda cr, k: (sample(cr, k)[0], None), carry0, ks)
+        carry, _ = jax.lax.scan(lambda cr, k: (sample(cr, k)[0], None), carry0, ks)
         trace = None
     else:
 
@@ -412,17 +406,21 @@ def rollout(sim: Sim, scn: Scenario):
             return carry, jax.tree.map(lambda r: r[0], recs)
 
         blocks = ks.reshape(-1, sim.trace_every)
-        (_, _, acc, _), trace = jax.lax.scan(block, carry0, blocks)
+        carry, trace = jax.lax.scan(block, carry0, blocks)
+    return finish(carry), trace
+
+
+def _finish(scn: Scenario, carry) -> M.Metrics:
+    """The metrics of the SISO scan's last carry."""
     ctrl = scn.controller
-    metrics = M.finalize(
-        acc,
+    return M.finalize(
+        carry[2],
         scn.Ts,
         scn.band,
         ctrl.bounds(),
         gain_covers=ctrl.gain_covers(),
         loop_gain=ctrl.loop_gain(scn.plant, scn.Ts),
     )
-    return metrics, trace
 
 
 def check_dtype(sim: Sim) -> None:

@@ -242,7 +242,7 @@ def run() -> ComparisonResult:
     w_g0, literal = side_runs()
     seconds = time.perf_counter() - start
     proposal = scenario("Proposal", False)
-    lg = gains.loop_gain(proposal.plant, proposal.controller, TS, order=2)
+    lg = gains.loop_gain(proposal.plant, proposal.controller, TS)
     xd = runs[SIM_MODES[0], CONTROLLERS[0]].trace.xd[0]
     late = {
         key: np.array([np.max(np.abs(b.trace.e[i][b.trace.t[i] >= LATE_S])) for i in range(2)])

@@ -287,7 +287,7 @@ class Problem:
         for p, loc in self.joint:
             if values and p in values:
                 scn = paths.replace_at(scn, loc, float(values[p]))
-        return gains.loop_gain(scn.plant, scn.controller, scn.Ts, order=np.shape(scn.x0)[-1])
+        return gains.loop_gain(scn.plant, scn.controller, scn.Ts)
 
 
 def problem(spec: specmod.SweepSpec, cfg: TuneConfig, params: tuple | None = None) -> Problem:

@@ -62,7 +62,7 @@ def test_the_gain_flag_checks_the_theorems_inequality_with_the_stated_bounds():
 def test_the_per_row_loop_gain_matches_the_closed_form(q, sensitive):
     scn, sim = examples.example2("tanh", q=q, n_steps=20)
     m, _ = simulate(scn, sim)
-    want = gains.loop_gain(scn.plant, scn.controller, scn.Ts, order=2)
+    want = gains.loop_gain(scn.plant, scn.controller, scn.Ts)
     assert float(m.loop_gain) == pytest.approx(want.value, rel=1e-12)
     assert float(m.loop_gain) == pytest.approx(1e-3 * 1.4634146 * 10 / 0.375 * q, rel=1e-6)
     assert float(m.precision_sensitive) == sensitive

@@ -46,31 +46,12 @@ def _xd(amp, omega, offset):
 
 
 def _arm_reference(x0, n, alpha, K, g_low, beta, sigma):
-    """The arm's loop in NumPy from Lagrange's equations written here (Spong, Hutchinson
-    and Vidyasagar, Section 7.4, the Acrobot's links): q'' = M^-1 (u + d - C q' - grav)."""
-    m1 = m2 = l1 = I1 = I2 = 1.0
-    lc1 = lc2 = 0.5
-    a = 9.8
-
-    def parts(x):
-        q1, q2, w1, w2 = x.T
-        c2, h = np.cos(q2), -m2 * l1 * lc2 * np.sin(q2)
-        M = np.empty((len(x), 2, 2))
-        M[:, 0, 0] = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * c2) + I1 + I2
-        M[:, 0, 1] = M[:, 1, 0] = m2 * (lc2**2 + l1 * lc2 * c2) + I2
-        M[:, 1, 1] = m2 * lc2**2 + I2
-        Cq = np.stack([h * w2 * w1 + h * (w1 + w2) * w2, -h * w1 * w1], axis=-1)
-        grav = np.stack([(m1 * lc1 + m2 * l1) * a * np.cos(q1) + m2 * lc2 * a * np.cos(q1 + q2),
-                         m2 * lc2 * a * np.cos(q1 + q2)], axis=-1)  # fmt: skip
-        Minv = np.linalg.inv(M)
-        return -np.einsum("bij,bj->bi", Minv, Cq + grav), Minv
-
+    """The arm's loop in NumPy from Lagrange's equations (``_reference.arm_lagrange``):
+    q'' = M^-1 (u + d - C q' - grav)."""
     xd = _xd([0.4, 0.3], [1.0, 2.0], [0.2, -0.1])
     d = lambda t: np.array([0.5 * np.sin(3.0 * t), 0.5 * np.sin(1.0 * t)])  # noqa: E731
-    return R.unit_vector_loop(
-        lambda x, t: parts(x)[0], lambda x, t: parts(x)[1], 2, 2, x0, 0.01, n,
-        alpha, K, g_low, [beta, 1.0], sigma, xd, d,
-    )  # fmt: skip
+    F, G = R.arm_lagrange()
+    return R.unit_vector_loop(F, G, 2, 2, x0, 0.01, n, alpha, K, g_low, [beta, 1.0], sigma, xd, d)
 
 
 def _arm_scenario(ctrl, x0):

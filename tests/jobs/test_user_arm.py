@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _reference import unit_vector_loop
+from _reference import arm_lagrange, unit_vector_loop
 
 from boundjax import cli
 from boundjax.config import roa as roa_spec
@@ -78,23 +78,9 @@ def _spec_dir(tmp_path, text=SPEC):
 
 
 def _arm_numpy(row, n_steps, Ts):
-    """Lagrange's equations of the planar elbow arm written here, M q'' + C q' + grav = u + d."""
-    m1, l1, lc1, lc2, I1, I2, a = 1.0, 1.0, 0.5, 0.5, 1.0, 1.0, 9.8
-    m2 = row["plant.m2"]
-
-    def parts(x):
-        q1, q2, w1, w2 = x.T
-        c2, h = np.cos(q2), -m2 * l1 * lc2 * np.sin(q2)
-        M = np.empty((len(x), 2, 2))
-        M[:, 0, 0] = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * c2) + I1 + I2
-        M[:, 0, 1] = M[:, 1, 0] = m2 * (lc2**2 + l1 * lc2 * c2) + I2
-        M[:, 1, 1] = m2 * lc2**2 + I2
-        Cq = np.stack([h * w2 * w1 + h * (w1 + w2) * w2, -h * w1 * w1], axis=-1)
-        g2 = m2 * lc2 * a * np.cos(q1 + q2)
-        grav = np.stack([(m1 * lc1 + m2 * l1) * a * np.cos(q1) + g2, g2], axis=-1)
-        Minv = np.linalg.inv(M)
-        return -np.einsum("bij,bj->bi", Minv, Cq + grav), Minv
-
+    """The loop from Lagrange's equations of the planar elbow arm
+    (``_reference.arm_lagrange``), M q'' + C q' + grav = u + d."""
+    F, G = arm_lagrange(m2=row["plant.m2"])
     amp = np.array([0.4, row["reference.1.amplitude"]])
     w, off = np.array([1.0, 2.0]), np.array([0.2, -0.1])
     d_amp = np.array([row["disturbance.0.amplitude"], 0.5])
@@ -104,7 +90,7 @@ def _arm_numpy(row, n_steps, Ts):
 
     x0 = [0.2, row["scenario.x0.1"], 0.0, 0.0]
     return unit_vector_loop(
-        lambda x, t: parts(x)[0], lambda x, t: parts(x)[1], 2, 2, x0, Ts, n_steps,
+        F, G, 2, 2, x0, Ts, n_steps,
         1.0, 5.0, 0.15, [5.0, 1.0], lambda r: np.tanh(2.0 * r), xd,
         lambda t: d_amp * np.sin(3.0 * t),
     )  # fmt: skip
