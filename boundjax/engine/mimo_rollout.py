@@ -26,7 +26,7 @@ from boundjax.engine import metrics as M
 from boundjax.engine.integrators import integrate, rk4_step_carried
 from boundjax.engine.mimo import channel_errors, norm2
 from boundjax.engine.plants import f_and_g, inputs
-from boundjax.engine.signals import derivatives
+from boundjax.engine.signals import derivatives, stepped
 
 INF = jnp.inf
 CHANNEL_COLUMNS = (
@@ -81,6 +81,8 @@ class Loop:
             [sig.channel(i) for i in range(self.m)]
             for sig in (scn.reference, scn.disturbance, scn.noise)
         )
+        # (d_i(t), d_i(t + h/2)) from one sin/cos per sine: RK4's t + h/2 and t + h
+        self.d_ahead = [stepped(d, 0.5 * self.h) for d in self.dists]
 
     def reference(self, t):  # ref[k][i] = x_{d,i}^(k)(t)
         return tuple(zip(*(derivatives(r, t, self.order) for r in self.refs), strict=True))
@@ -93,7 +95,8 @@ class Loop:
         return jnp.stack([*(xs[i] + self.noises[i](t) for i in range(m)), *xs[m:]])
 
     def fg(self, xs, t):
-        return _fg(self.plant, self.m, xs, t)
+        with jax.named_scope("plant"):
+            return _fg(self.plant, self.m, xs, t)
 
     def rhs(self, u, diverged):
         """``integrate``'s right-hand side with u held (None: continuous, the law at every
@@ -119,7 +122,10 @@ class Loop:
 
         def at(xs, fg, d):
             rate = _rate(self.m, xs, *fg, tuple(u[i] + d[i] for i in range(self.m)))
-            return (rate, _seen(self.ctrl, self.m, xs, *fg, diverged)) if self.observe else rate
+            if not self.observe:
+                return rate
+            with jax.named_scope("observed"):
+                return rate, _seen(self.ctrl, self.m, xs, *fg, diverged)
 
         return at
 
@@ -128,7 +134,8 @@ class Loop:
         m, h, sim, ctrl = self.m, self.h, self.sim, self.ctrl
         k1 = _rate(m, xs, *fg, tuple(u[i] + d[i] for i in range(m)))
         if self.staged:  # d at t + h/2 once for stages 2 and 3; d(t + h) the next d(t)
-            half, end = self.disturbance(t + 0.5 * h), self.disturbance(t + h)
+            with jax.named_scope("signals"):
+                half, end = zip(*(at(t + 0.5 * h) for at in self.d_ahead), strict=True)
             xs_next, seen_next, fg_next = rk4_step_carried(
                 self.slope(u, diverged), self.fg, xs, t, h, k1, (half, end),
                 observed=seen if self.observe else None, maximum=_maximum,
@@ -172,23 +179,29 @@ class Loop:
         m, ctrl = self.m, self.ctrl
         t = k * self.scn.Ts
         x = jnp.stack(xs)
-        ref = self.reference(t)
+        with jax.named_scope("signals"):
+            ref = self.reference(t)
         fg, d = ahead if self.staged else (self.fg(xs, t), self.disturbance(t))
-        u = ctrl.control((), self.measured(xs, t), ref, t)
-        seen = _maximum(seen_max, _seen(ctrl, m, xs, *fg, acc.diverged))
-        xs_next, seen, d_abs, ahead_next = self.advance(
-            xs, t, u, fg, d, seen, ctrl.measure(d), acc.diverged
-        )
-        e = channel_errors(x, ref, m, 1)[0]
-        acc, chans = self.accumulate(acc, chans, t, e, tuple(u[i] for i in range(m)), seen,
-                                     d_abs, ref)  # fmt: skip
-        ok = M.healthy((xs_next, u), xs_next, self.scn.x_max)
-        acc = M.mark_diverged(acc, ~ok)
-        chans = tuple(M.mark_diverged(c, ~ok) for c in chans)
-        keep = acc.diverged  # a frozen trajectory keeps its state and what was evaluated there
-        xs_next, ahead_next = jax.tree.map(
-            lambda a, b: jnp.where(keep, a, b), (xs, ahead), (xs_next, ahead_next)
-        )
+        with jax.named_scope("control"):
+            u = ctrl.control((), self.measured(xs, t), ref, t)
+        with jax.named_scope("observed"):
+            seen = _maximum(seen_max, _seen(ctrl, m, xs, *fg, acc.diverged))
+        with jax.named_scope("integrate"):
+            xs_next, seen, d_abs, ahead_next = self.advance(
+                xs, t, u, fg, d, seen, ctrl.measure(d), acc.diverged
+            )
+        with jax.named_scope("metrics"):
+            e = channel_errors(x, ref, m, 1)[0]
+            us = tuple(u[i] for i in range(m))
+            acc, chans = self.accumulate(acc, chans, t, e, us, seen, d_abs, ref)
+        with jax.named_scope("divergence"):
+            ok = M.healthy((xs_next, u), xs_next, self.scn.x_max)
+            acc = M.mark_diverged(acc, ~ok)
+            chans = tuple(M.mark_diverged(c, ~ok) for c in chans)
+            keep = acc.diverged  # a frozen trajectory keeps its state and what was seen there
+            xs_next, ahead_next = jax.tree.map(
+                lambda a, b: jnp.where(keep, a, b), (xs, ahead), (xs_next, ahead_next)
+            )
         s = ctrl.surface(x, ref)
         record = self.Trace(
             t=t, x=x, xd=jnp.stack(ref[0]), e=jnp.stack(e), s=s, u=u, V=ctrl.lyapunov(s)

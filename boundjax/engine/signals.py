@@ -50,6 +50,14 @@ class Sines:
         )
         return self.offset + jnp.sum(terms)
 
+    def pair(self, t, shift):
+        """(x(t), x(t + dt)) from one sin/cos per sine, ``shift`` = (cos omega dt, sin
+        omega dt): sin(theta + omega dt) = sin theta cos omega dt + cos theta sin omega dt."""
+        a = jnp.asarray(self.amplitude)
+        s, c = fastmath.sincos(jnp.asarray(self.omega) * t + jnp.asarray(self.phase))
+        cos_w, sin_w = shift
+        return self.offset + jnp.sum(a * s), self.offset + jnp.sum(a * (s * cos_w + c * sin_w))
+
 
 @pytree_dataclass
 class ChannelSines(Sines):
@@ -68,6 +76,16 @@ class ChannelSines(Sines):
         entry of an ``[N, m]`` array)."""
         pick = lambda a: jnp.asarray(a)[..., i]  # noqa: E731
         return Sines(pick(self.amplitude), pick(self.omega), pick(self.phase), pick(self.offset))
+
+
+def stepped(signal: Callable, dt) -> Callable:
+    """``at(t) -> (x(t), x(t + dt))``. A ``Sines`` takes both from one sin/cos per sine
+    (``Sines.pair``; the sin/cos of omega dt are computed here, so call this before a loop
+    over t, not in its body); any other signal is evaluated twice."""
+    if type(signal) is Sines:
+        shift = fastmath.sincos(jnp.asarray(signal.omega) * dt)[::-1]
+        return lambda t: signal.pair(t, shift)
+    return lambda t: (signal(t), signal(t + dt))
 
 
 def constant(value: Any) -> Sines:

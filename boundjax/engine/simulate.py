@@ -35,7 +35,7 @@ from boundjax.engine.integrators import METHODS, integrate, rk4_step_carried
 from boundjax.engine.plants import f_and_g, inputs, state_rate
 from boundjax.engine.pytree import pytree_dataclass
 from boundjax.engine.ranges import ANY, NON_NEGATIVE, POSITIVE, Range, check_tree
-from boundjax.engine.signals import Sines, derivatives
+from boundjax.engine.signals import Sines, derivatives, stepped
 
 MODES = ("sampled", "continuous")
 FLAGS = ("stages", "samples")  # where the assumption extremes are taken
@@ -261,18 +261,29 @@ class Ahead:
         return (xd, xd1, xd2, *self.ref_higher), noise, d, f, g, d_half, self.d_end
 
 
-def _ahead(sim, scn, xs, t, prev: Ahead | None, fg=None) -> Ahead:
+def _later_d(sim, scn):
+    """``at(t) -> (d(t + h/2), d(t + h))``, RK4's later stage times. Order n >= 3 takes
+    both from one sin/cos per sine (``signals.stepped``); orders 1 and 2 evaluate d at each,
+    as the paper's results were computed. Call it before the sample loop."""
+    h = scn.Ts / sim.substeps
+    if scn.plant.order >= 3:
+        pair = stepped(scn.disturbance, 0.5 * h)
+        return lambda t: pair(t + 0.5 * h)
+    return lambda t: (scn.disturbance(t + 0.5 * h), scn.disturbance(t + h))
+
+
+def _ahead(sim, scn, later_d, xs, t, prev: Ahead | None, fg=None) -> Ahead:
     """The ``Ahead`` of sample t (state xs); d(t) is the previous sample's ``d_end`` (its
-    t + h) where there is one, (f, g) the integrator's ``fg`` where it has them."""
+    t + h) where there is one, (f, g) the integrator's ``fg`` where it has them; ``later_d``
+    is ``_later_d``'s."""
     fg = _prepare(scn)(xs, t) if fg is None else fg
     xd, xd1, xd2, *higher = derivatives(scn.reference, t, scn.plant.order)
     ahead = Ahead((xd, xd1), (xd2, scn.noise(t)), fg, None, ref_higher=tuple(higher))
     d = scn.disturbance(t) if prev is None or prev.d_end is None else prev.d_end
     if not _staged(sim):
         return dataclasses.replace(ahead, d=d)
-    h = scn.Ts / sim.substeps
-    half = scn.disturbance(t + 0.5 * h)
-    return dataclasses.replace(ahead, d=(d, half), d_end=scn.disturbance(t + h))
+    half, end = later_d(t)
+    return dataclasses.replace(ahead, d=(d, half), d_end=end)
 
 
 def _advance(sim, scn, xs, c, t, ahead: Ahead, acc):
@@ -330,6 +341,7 @@ def _sample(sim: Sim, scn: Scenario):
     divergence, signals), which XLA keeps in each loop's metadata, so a profile says what
     each loop computes (``benchmarks/loops.py``)."""
     Ts, ctrl = scn.Ts, scn.controller
+    later_d = _later_d(sim, scn)
 
     def sample(carry, k):
         xs, c, acc, ahead = carry
@@ -365,7 +377,7 @@ def _sample(sim: Sim, scn: Scenario):
         s = ctrl.surface(x, ref)
         record = Trace(t=t, x=x, xd=ref[0], e=e, s=s, u=u, V=0.5 * s * s)
         with jax.named_scope("signals"):
-            ahead = _ahead(sim, scn, xs_next, (k + 1) * Ts, ahead, fg_next)
+            ahead = _ahead(sim, scn, later_d, xs_next, (k + 1) * Ts, ahead, fg_next)
         return (xs_next, c_next, acc, ahead), record
 
     return sample
@@ -391,7 +403,7 @@ def rollout(sim: Sim, scn: Scenario):
     else:
         sample = _sample(sim, scn)
         xs0 = _split(scn.x0)
-        ahead0 = _ahead(sim, scn, xs0, jnp.zeros((), dtype), None)
+        ahead0 = _ahead(sim, scn, _later_d(sim, scn), xs0, jnp.zeros((), dtype), None)
         carry0 = (xs0, scn.controller.init(scn.x0), M.init(dtype, scn.plant.order), ahead0)
         finish = functools.partial(_finish, scn)
     sample = jax.checkpoint(sample) if sim.checkpoint else sample

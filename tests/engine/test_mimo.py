@@ -12,7 +12,7 @@ import pytest
 from boundjax.engine import library, mimo
 from boundjax.engine.controllers import Sat, Sign, Tanh, required_gain
 from boundjax.engine.plants import plant_class
-from boundjax.engine.signals import ChannelSines, Sines
+from boundjax.engine.signals import ChannelSines, Custom, Sines, stepped
 from boundjax.engine.simulate import Scenario, Sim, simulate, simulate_batch
 
 jax.config.update("jax_enable_x64", True)
@@ -254,3 +254,24 @@ def test_channel_sines_take_channels_apart():
     np.testing.assert_allclose(np.asarray(sig(t)), want, rtol=1e-12)
     np.testing.assert_allclose([float(sig.channel(i)(t)) for i in range(2)], want, rtol=1e-12)
     assert isinstance(sig.channel(0), Sines)
+
+
+def _two_sines(t, p):
+    return p[0] * jnp.sin(p[1] * t)
+
+
+def test_stepped_signals_are_the_signal_at_t_and_t_plus_dt():
+    """One sin/cos per sine gives x(t) and x(t + dt) (the rollouts' d at RK4's t + h/2 and
+    t + h) as NumPy's sines do, over long times too; other signals are evaluated twice."""
+    sig = Sines(np.array([0.3, 1.2]), np.array([2.5, 0.7]), np.array([0.4, -1.0]), 0.2)
+    dt = 0.005
+    at = stepped(sig, dt)
+    for t in (0.0, 0.37, 123.456, 2.0e4):
+        want = [0.2 + np.sum(sig.amplitude * np.sin(sig.omega * tt + sig.phase))
+                for tt in (t, t + dt)]  # fmt: skip
+        # either way the argument omega t + phase is rounded: a few ulp of it
+        atol = 4 * np.finfo(float).eps * (1 + 2.5 * (t + dt)) * 1.5
+        np.testing.assert_allclose([float(v) for v in at(t)], want, rtol=0, atol=atol)
+    other = Custom(params=(2.0, 3.0), fn=_two_sines)
+    got = [float(v) for v in stepped(other, dt)(1.5)]
+    assert got == [float(other(1.5)), float(other(1.5 + dt))]
