@@ -81,8 +81,8 @@ def kernel(P, n_steps: int):
     return s_abs / n, jnp.sqrt(s_e2 / n), e_max, div
 
 
-def build(P: np.ndarray, n_steps: int, sub_rows: int):
-    """``(compiled, placed)``: the kernel sharded over the devices, ``lax.map`` inside."""
+def build(P: np.ndarray, n_steps: int, sub_rows: int, kernel=kernel):
+    """``(compiled, placed)``: ``kernel`` sharded over the devices, ``lax.map`` inside."""
     import jax
     from jax.sharding import NamedSharding, PartitionSpec
 

@@ -101,3 +101,39 @@ def test_numba_peer_matches_numpy_peer_with_divergence(plant):
     np.testing.assert_array_equal(got["n_samples"], want["n_samples"])
     for k in PH.METRICS:
         np.testing.assert_allclose(got[k], want[k], rtol=RTOL, atol=0, err_msg=k)
+
+
+@pytest.mark.parametrize("plant", list(CASES))
+def test_minimal_kernels_match_numpy_peer_with_divergence(plant):
+    """The floor benchmark's JAX kernels (benchmarks/minimal_higher.py) compute the peers'
+    metrics: the NumPy peer's, divergence included."""
+    import minimal_higher as MH
+
+    draw, run_np, _, _ = CASES[plant]
+    p = draw(2 * B, "float64")
+    p["x_max"] = np.where(np.arange(2 * B) % 2 == 0, 1e3, 0.8)
+    want = run_np(p, STEPS)
+    assert 0 < want["diverged"].sum() < 2 * B
+    packed = PH.pack(p, PH.PLANTS[plant][3])
+    kernel = jax.jit(lambda P: MH.KERNELS[plant](tuple(P), STEPS))
+    got = dict(zip((*PH.METRICS, "diverged"), jax.device_get(kernel(packed)), strict=True))
+    np.testing.assert_array_equal(got["diverged"], want["diverged"])
+    for k in PH.METRICS:
+        np.testing.assert_allclose(got[k], want[k], rtol=1e-9, atol=0, err_msg=k)
+
+
+def test_step_ops_counts_one_sample_of_the_motor():
+    """benchmarks/step_ops.py reads one sample's operations: the motor's step has its two
+    sin/cos range reductions at least (the reference and d), and no division."""
+    import higher as H
+    import step_ops as SO
+    import workload as W
+
+    from boundjax.engine.simulate import Sim
+
+    p = PH.draw_motor(64, "float64")
+    ops = SO.count(W.Boundjax(H.motor_scenario(p), Sim(97)).runner.compiled.as_text(), 97)
+    reductions = sum(v for (_, op), v in ops.items() if op == "round-nearest-even")
+    assert 2 <= reductions <= 4
+    assert sum(v for (_, op), v in ops.items() if op == "divide") == 0
+    assert {part for part, _ in ops} >= {"signals", "integrate", "metrics", "observed"}
