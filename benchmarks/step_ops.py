@@ -1,5 +1,5 @@
-"""What one sample of the engine's compiled step computes, by part: the operations of the
-optimized HLO inside the sample loop, grouped by the innermost ``jax.named_scope`` of
+"""What one sample of the engine's compiled step computes, by part: the operations per row
+of the optimized HLO inside the sample loop, grouped by the innermost ``jax.named_scope`` of
 each (``simulate._sample`` and ``mimo_rollout.Loop.sample``: signals, control, plant,
 integrate, observed, metrics, divergence; "(jvp)" where autodiff of the references made
 it), with the sin/cos range reductions (``round-nearest-even``) apart.
@@ -24,32 +24,37 @@ import workload as W
 
 SCOPES = ("integrate", "plant", "control", "observed", "metrics", "divergence", "signals")
 FREE = ("parameter", "get-tuple-element", "tuple", "bitcast", "constant", "broadcast")
-INSTRUCTION = re.compile(r"\s*(?:ROOT )?%[\w.\-]+ = .+? ([\w\-]+)\(")
+INSTRUCTION = re.compile(r"\s*(?:ROOT )?%[\w.\-]+ = (.+?) ([\w\-]+)\(")
+ROWS = re.compile(r"\[\d")  # a shape with an axis: over the sub-chunk's rows
 CALLED = re.compile(r"(?:calls|to_apply|body)=%?([\w.\-]+)")
 TRIPS = re.compile(r'known_trip_count":\{"n":"(\d+)"')
 COUNTED = ("ops", "range_reductions", "divisions", "copies")
 
 
 def count(hlo: str, steps: int) -> collections.Counter:
-    """``(part, op) -> count`` per sample: the body of the while loop that runs ``steps``
-    times, its fusions and nested loops expanded (a nested loop's body times its trips)."""
+    """``(part, op) -> count`` per sample and row: the body of the while loop that runs
+    ``steps`` times, its fusions and nested loops expanded (a nested loop's body times its
+    trips). Scalar operations (on the leaves every row shares, such as a zero noise's
+    sine) run once per sub-chunk, not per row: they are left out."""
     computations = {c.split(" ", 1)[0].lstrip("%"): c for c in re.split(r"\n(?=\S)", hlo)}
     out: collections.Counter = collections.Counter()
 
     def expand(name: str, times: int) -> None:
         for line in computations[name].splitlines()[1:]:
             m = INSTRUCTION.match(line)
-            if not m or m.group(1) in FREE:
+            if not m or m.group(2) in FREE:
                 continue
-            if m.group(1) in ("fusion", "call", "while"):
-                trips = TRIPS.search(line) if m.group(1) == "while" else None
+            if m.group(2) in ("fusion", "call", "while"):
+                trips = TRIPS.search(line) if m.group(2) == "while" else None
                 expand(CALLED.search(line).group(1), times * (int(trips.group(1)) if trips else 1))
+                continue
+            if not ROWS.search(m.group(1)):
                 continue
             op = re.search(r'op_name="([^"]*)"', line)
             path = op.group(1) if op else ""
             found = [s for s in path.split("/") if s in SCOPES]
             part = (found[-1] if found else "other") + (" (jvp)" if "jvp(" in path else "")
-            out[(part, m.group(1))] += times
+            out[(part, m.group(2))] += times
 
     loops = [line for c in computations.values() for line in c.splitlines() if " while(" in line]
     (sample,) = [line for line in loops if (t := TRIPS.search(line)) and int(t.group(1)) == steps]

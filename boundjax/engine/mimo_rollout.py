@@ -138,7 +138,7 @@ class Loop:
                 half, end = zip(*(at(t + 0.5 * h) for at in self.d_ahead), strict=True)
             xs_next, seen_next, fg_next = rk4_step_carried(
                 self.slope(u, diverged), self.fg, xs, t, h, k1, (half, end),
-                observed=seen if self.observe else None, maximum=_maximum,
+                observed=seen if self.observe else None, maximum=_maximum, unrolled=True,
             )  # fmt: skip
             if self.observe:
                 seen = seen_next

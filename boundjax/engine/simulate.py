@@ -318,9 +318,12 @@ def _advance(sim, scn, xs, c, t, ahead: Ahead, acc):
         xs_next, (seen, d_abs) = out if observe else (out, (seen, d_abs))
         return u, xs_next, c_next, seen, d_abs, None
     slope = _slope_held(scn, u, diverged, observe)
-    xs_next, stages, fg_next = rk4_step_carried(  # d is known: only seen is observed
+    # d is known: only seen is observed; orders 1 and 2 keep the stage loop (the paper's
+    # programs), higher orders run the stages unrolled (``rk4_step_carried``)
+    xs_next, stages, fg_next = rk4_step_carried(
         slope, _prepare(scn), xs, t, h, k1, (d_half, d_end),
         observed=seen if observe else None, maximum=M.seen_maximum,
+        unrolled=scn.plant.order >= 3,
     )  # fmt: skip
     if observe:  # |d| over the sample and its later stage times
         with jax.named_scope("observed"):
