@@ -111,11 +111,10 @@ def rk4_step_carried(
             leaf by leaf).
         unrolled: the three stages as straight-line code, not a loop (same arithmetic):
             XLA then fuses across stages and drops each stage's select between its next
-            point and the step's end. Where p is cheap or its sin/cos materialised once
-            (a division, as ``engine.library``'s arms do), this is faster: 1.19-1.25x the
-            trajectory-steps/s on the order-3 motor and the order-4 flexible-joint arm,
-            1.04-1.05x on the two-link arm (8192 rows x 300 steps, one pinned core,
-            alternating calls; ``python benchmarks/step_ops.py`` counts the operations).
+            point and the step's end, and each stage point's sin/cos stay one (counted by
+            ``python benchmarks/step_ops.py``). 1.19-1.25x the trajectory-steps/s on the
+            order-3 motor and the order-4 flexible-joint arm, 1.04-1.05x on the two-link
+            arm (8192 rows x 300 steps, one pinned core, alternating calls).
 
     Returns:
         ``(z1, seen, p1)``: the state at t + h, the maxima (None without ``observed``)

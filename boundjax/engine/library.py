@@ -367,10 +367,6 @@ class TwoLinkArm:
     def _terms(self, x):
         s1, c1 = fastmath.state_sincos(x[0])
         s2, c2 = fastmath.state_sincos(x[1])
-        # divided by one (1 + 0 q: NaN where q is not), a division XLA:CPU's fusion never
-        # duplicates: F and G's six entries share two sin/cos, not two each
-        one = 1.0 + 0.0 * (x[0] + x[1])
-        s1, c1, s2, c2 = s1 / one, c1 / one, s2 / one, c2 / one
         return s1, c1, s2, c2, c1 * c2 - s1 * s2  # cos(q1 + q2)
 
     def mass(self, x):
