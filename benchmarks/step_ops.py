@@ -6,6 +6,7 @@ it), with the sin/cos range reductions (``round-nearest-even``) apart.
 
     python benchmarks/step_ops.py                       # the motor and the arm, float64
     python benchmarks/step_ops.py --plants arm --dtypes float32 float64
+    python benchmarks/step_ops.py --minimal             # minimal_higher.py's kernels
 
 A static count, not a timing: it says where a change removed work (a range reduction
 the fusion duplicated, a select per stage) before any benchmark run, on a machine whose
@@ -62,20 +63,33 @@ def count(hlo: str, steps: int) -> collections.Counter:
     return out
 
 
+def _program(plant: str, dtype: str, steps: int, minimal: bool) -> str:
+    """The optimized HLO of the engine's batch runner on 512 rows of ``plant`` (with
+    ``minimal``: of ``minimal_higher``'s kernel)."""
+    import minimal as MN
+    import minimal_higher as MH
+
+    from boundjax.engine.simulate import Sim
+
+    draw, _, _, params = P.PLANTS[plant]
+    p = draw(512, dtype)
+    if minimal:
+        return MN.build(P.pack(p, params), steps, 256, MH.KERNELS[plant])[0].as_text()
+    scn = H.arm_scenario(p) if plant == "arm" else H.motor_scenario(p)
+    return W.Boundjax(scn, Sim(steps, dtype=dtype)).runner.compiled.as_text()
+
+
 def main(argv=None) -> list:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--plants", nargs="+", default=["motor", "arm"], choices=list(P.PLANTS))
     ap.add_argument("--dtypes", nargs="+", default=["float64"])
+    ap.add_argument("--minimal", action="store_true", help="minimal_higher.py's kernels instead")
     args = ap.parse_args(argv)
     W.setup_jax(devices=1)
-    from boundjax.engine.simulate import Sim
-
     rows, steps = [], 97  # a trip count no other loop of the program has
     for plant in args.plants:
         for dtype in args.dtypes:
-            p = P.PLANTS[plant][0](512, dtype)
-            scn = H.arm_scenario(p) if plant == "arm" else H.motor_scenario(p)
-            ops = count(W.Boundjax(scn, Sim(steps, dtype=dtype)).runner.compiled.as_text(), steps)
+            ops = count(_program(plant, dtype, steps, args.minimal), steps)
             size = collections.Counter()
             for (part, _), v in ops.items():
                 size[part] += v

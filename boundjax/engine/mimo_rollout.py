@@ -81,7 +81,8 @@ class Loop:
             [sig.channel(i) for i in range(self.m)]
             for sig in (scn.reference, scn.disturbance, scn.noise)
         )
-        # (d_i(t), d_i(t + h/2)) from one sin/cos per sine: RK4's t + h/2 and t + h
+        # at(t) -> (d_i(t), d_i(t + h/2)), one sin/cos per sine; at t + h/2: RK4's later
+        # stage times
         self.d_ahead = [stepped(d, 0.5 * self.h) for d in self.dists]
 
     def reference(self, t):  # ref[k][i] = x_{d,i}^(k)(t)

@@ -50,7 +50,7 @@ class Sines:
         )
         return self.offset + jnp.sum(terms)
 
-    def pair(self, t, shift):
+    def _pair(self, t, shift):
         """(x(t), x(t + dt)) from one sin/cos per sine, ``shift`` = (cos omega dt, sin
         omega dt): sin(theta + omega dt) = sin theta cos omega dt + cos theta sin omega dt."""
         a = jnp.asarray(self.amplitude)
@@ -79,12 +79,13 @@ class ChannelSines(Sines):
 
 
 def stepped(signal: Callable, dt) -> Callable:
-    """``at(t) -> (x(t), x(t + dt))``. A ``Sines`` takes both from one sin/cos per sine
-    (``Sines.pair``; the sin/cos of omega dt are computed here, so call this before a loop
-    over t, not in its body); any other signal is evaluated twice."""
+    """``at(t) -> (x(t), x(t + dt))``. A ``Sines`` (not a ``ChannelSines``: take its
+    channels) gives both from one sin/cos per sine; the sin/cos of omega dt are computed
+    here, so call this before a loop over t, not in its body. Any other signal is
+    evaluated twice."""
     if type(signal) is Sines:
         shift = fastmath.sincos(jnp.asarray(signal.omega) * dt)[::-1]
-        return lambda t: signal.pair(t, shift)
+        return lambda t: signal._pair(t, shift)
     return lambda t: (signal(t), signal(t + dt))
 
 

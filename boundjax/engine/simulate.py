@@ -263,8 +263,8 @@ class Ahead:
 
 def _later_d(sim, scn):
     """``at(t) -> (d(t + h/2), d(t + h))``, RK4's later stage times. Order n >= 3 takes
-    both from one sin/cos per sine (``signals.stepped``); orders 1 and 2 evaluate d at each,
-    as the paper's results were computed. Call it before the sample loop."""
+    both from one sin/cos per sine (``signals.stepped``); orders 1 and 2 evaluate d at
+    each, so that the paper's programs stay as they are. Call it before the sample loop."""
     h = scn.Ts / sim.substeps
     if scn.plant.order >= 3:
         pair = stepped(scn.disturbance, 0.5 * h)
