@@ -22,7 +22,6 @@ import os
 import time
 
 import higher as H
-import minimal as MN
 import numpy as np
 import peers_higher as P
 import workload as W
@@ -183,6 +182,7 @@ def main(argv=None) -> list:
     args = ap.parse_args(argv)
     W.setup_jax(devices=os.cpu_count() or 1)
     import jax
+    import minimal as MN  # it loads Numba (the benchmarks' extra): the kernels need none
 
     rows = []
     for plant in args.plants:
