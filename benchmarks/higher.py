@@ -166,12 +166,7 @@ def main(argv=None) -> list:
                     P.agree(call(), ref, dtype, f"{plant}: {name} vs engine")
             p = draw(args.rows, dtype)
             timed, comp = calls(p, args.steps, dtype, args.impls, plant)
-            best = dict.fromkeys(timed, math.inf)
-            for _ in range(args.repeats):
-                for name, call in timed.items():
-                    t0 = time.perf_counter()
-                    call()
-                    best[name] = min(best[name], time.perf_counter() - t0)
+            best = W.interleaved_best(timed, args.repeats)
             rate = {k: args.rows * args.steps / v for k, v in best.items()}
             peers = [rate[k] for k in ("numpy", "numba") if k in rate]
             for name in timed:

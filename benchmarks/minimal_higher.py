@@ -17,9 +17,7 @@ from __future__ import annotations
 
 import argparse
 import functools
-import math
 import os
-import time
 
 import higher as H
 import numpy as np
@@ -204,12 +202,7 @@ def main(argv=None) -> list:
                 "minimal": functools.partial(_run, compiled, placed),
                 "numba": functools.partial(run_numba, packed, args.steps),
             }
-            best = dict.fromkeys(calls, math.inf)
-            for _ in range(args.repeats):  # interleaved
-                for name, call in calls.items():
-                    t0 = time.perf_counter()
-                    call()
-                    best[name] = min(best[name], time.perf_counter() - t0)
+            best = W.interleaved_best(calls, args.repeats)
             rate = {k: args.rows * args.steps / v for k, v in best.items()}
             rows.append({
                 "plant": plant, "dtype": dtype,

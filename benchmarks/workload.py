@@ -428,6 +428,18 @@ def max_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def interleaved_best(calls: dict, repeats: int) -> dict:
+    """``{name: best seconds}`` of zero-argument ``calls``, each called once per repeat in
+    turn: a drift in the machine's speed slows the calls of one repeat alike."""
+    best = dict.fromkeys(calls, math.inf)
+    for _ in range(repeats):
+        for name, call in calls.items():
+            t0 = time.perf_counter()
+            call()
+            best[name] = min(best[name], time.perf_counter() - t0)
+    return best
+
+
 def md_table(rows: list, cols: list, fmt: dict | None = None) -> str:
     """A Markdown table of dicts (no tabulate dependency); floats as ``fmt[col]`` or .3g."""
     fmt = fmt or {}

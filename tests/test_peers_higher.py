@@ -123,8 +123,8 @@ def test_minimal_kernels_match_numpy_peer_with_divergence(plant):
 
 
 def test_step_ops_counts_one_sample_of_the_motor():
-    """benchmarks/step_ops.py reads one sample's operations: the motor's step has its two
-    sin/cos range reductions at least (the reference and d), and no division."""
+    """benchmarks/step_ops.py reads one sample's operations per row: the motor's step has
+    exactly its two sin/cos range reductions (the reference and d) and no division."""
     import higher as H
     import step_ops as SO
     import workload as W
@@ -134,6 +134,6 @@ def test_step_ops_counts_one_sample_of_the_motor():
     p = PH.draw_motor(64, "float64")
     ops = SO.count(W.Boundjax(H.motor_scenario(p), Sim(97)).runner.compiled.as_text(), 97)
     reductions = sum(v for (_, op), v in ops.items() if op == "round-nearest-even")
-    assert 2 <= reductions <= 4
+    assert reductions == 2
     assert sum(v for (_, op), v in ops.items() if op == "divide") == 0
     assert {part for part, _ in ops} >= {"signals", "integrate", "metrics", "observed"}

@@ -337,14 +337,14 @@ def _steps(sim: Sim) -> tuple:
     return sim.substeps, sim.integrator
 
 
-def _sample(sim: Sim, scn: Scenario):
-    """The scan body over samples: ``(xs, c, acc, ahead), k -> (...), Trace``.
+def _sample(sim: Sim, scn: Scenario, later_d):
+    """The scan body over samples: ``(xs, c, acc, ahead), k -> (...), Trace``; ``later_d``
+    is ``_later_d``'s, built before the loop.
 
     Its parts carry ``jax.named_scope``s (integrate, plant, control, observed, metrics,
     divergence, signals), which XLA keeps in each loop's metadata, so a profile says what
     each loop computes (``benchmarks/loops.py``)."""
     Ts, ctrl = scn.Ts, scn.controller
-    later_d = _later_d(sim, scn)
 
     def sample(carry, k):
         xs, c, acc, ahead = carry
@@ -404,9 +404,10 @@ def rollout(sim: Sim, scn: Scenario):
         loop = mimo_rollout.Loop(sim, scn, Trace)
         sample, carry0, finish = loop.sample, loop.carry0(), loop.finish
     else:
-        sample = _sample(sim, scn)
+        later_d = _later_d(sim, scn)
+        sample = _sample(sim, scn, later_d)
         xs0 = _split(scn.x0)
-        ahead0 = _ahead(sim, scn, _later_d(sim, scn), xs0, jnp.zeros((), dtype), None)
+        ahead0 = _ahead(sim, scn, later_d, xs0, jnp.zeros((), dtype), None)
         carry0 = (xs0, scn.controller.init(scn.x0), M.init(dtype, scn.plant.order), ahead0)
         finish = functools.partial(_finish, scn)
     sample = jax.checkpoint(sample) if sim.checkpoint else sample
