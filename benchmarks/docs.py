@@ -79,6 +79,11 @@ MEANINGS = {
         "dtype": ('"float64", "float32"', "", "precision (see concepts: precision)"),
         "checkpoint": ("true, false", "", "checkpoint the step for reverse-mode gradients"),
         "flags": ('"stages", "samples"', "", "where the assumption extremes are taken"),
+        "columns": (
+            "a list of metric names",
+            "",
+            "the metrics computed (default: all); sweep only",
+        ),
     },
     "roa": {
         "axes": ("two field names (required)", "", "the map's axes: grid or random axes"),

@@ -17,14 +17,19 @@ The workloads (``--plants``), sampled, one RK4 step per sample:
 In one process, interleaved repeats (best of ``--repeats``, compile apart):
 
   engine       boundjax's kernel through ``engine.batching.BatchRunner`` (as ``sweep``
-               runs it), the library's plant
+               runs it), the library's plant, computing the peers' columns (``Sim.columns``
+               = mae, rmse, max_abs_e, peak_u; diverged and n_samples always): the peers'
+               work
+  engine_all   the same, computing every column (``sweep``'s default: 35 of the motor,
+               52 of the arm, the assumption extremes at every RK4 stage among them)
   engine_file  the motor with the plant class from a user's file (``sweeps/plants/motor.py``,
-               loaded by ``config.plantfile`` as a spec's ``type = "python"`` is)
+               loaded by ``config.plantfile`` as a spec's ``type = "python"`` is), the
+               peers' columns
   numpy        NumPy, vectorized over the batch (``peers_higher.run_numpy_*``)
   numba        Numba, prange over rows (``peers_higher.run_numba_*``, straightforward)
 
 Every implementation's metrics are checked against the engine's on the same rows before
-anything is timed. Prints a table: rate, ratio engine / best peer, engine_file / engine.
+anything is timed. Prints a table: rate, compile time, ratio to the best peer.
 """
 
 from __future__ import annotations
@@ -105,14 +110,18 @@ def arm_scenario(p: dict):
     return jax.tree.map(lambda a: a if np.ndim(a) else np.full(B, a, p["Ts"].dtype), scn)
 
 
-def engine(p: dict, steps: int, dtype: str, file_plant: bool = False, plant: str = "motor"):
-    """A zero-argument call running the engine on ``p``'s rows, and its compile time."""
+def engine(
+    p: dict, steps: int, dtype: str, file_plant: bool = False, plant: str = "motor",
+    columns: tuple = P.METRICS,
+):  # fmt: skip
+    """A zero-argument call running the engine on ``p``'s rows, and its compile time;
+    ``columns``: ``Sim.columns`` (() for every column)."""
     import jax
 
     from boundjax.engine.simulate import Sim
 
     scn = arm_scenario(p) if plant == "arm" else motor_scenario(p, file_plant)
-    bj = W.Boundjax(scn, Sim(steps, integrator="rk4", dtype=dtype))
+    bj = W.Boundjax(scn, Sim(steps, integrator="rk4", dtype=dtype, columns=columns))
 
     def call() -> dict:
         metrics = jax.device_get(bj.runner.run_placed(bj.scn)[0])
@@ -129,7 +138,8 @@ def calls(p: dict, steps: int, dtype: str, impls, plant: str = "motor") -> tuple
         if name.startswith("engine"):
             if name == "engine_file" and plant != "motor":
                 continue  # the shipped user file is the motor's
-            out[name], comp[name] = engine(p, steps, dtype, name == "engine_file", plant)
+            columns = () if name == "engine_all" else P.METRICS
+            out[name], comp[name] = engine(p, steps, dtype, name == "engine_file", plant, columns)
         elif name == "numpy":
             out[name] = lambda: run_numpy(p, steps)
         else:
@@ -149,7 +159,8 @@ def main(argv=None) -> list:
     ap.add_argument("--dtypes", nargs="+", default=["float32", "float64"])
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--impls", nargs="+", default=["engine", "engine_file", "numpy", "numba"])
+    impls = ["engine", "engine_all", "engine_file", "numpy", "numba"]
+    ap.add_argument("--impls", nargs="+", default=impls, choices=impls)
     args = ap.parse_args(argv)
     W.setup_jax(args.devices)
     import jax

@@ -8,9 +8,11 @@ Each kernel writes ``peers_higher``'s Numba arithmetic in ``jax.numpy`` (polynom
 sin/cos, RK4 unrolled, d carried from t + h to the next sample, ``minimal.build``'s
 sub-chunks over the host devices) and computes the peers' metrics only (MAE, RMSE,
 max |e|, peak |u| in the norms, diverged). They are checked against the Numba peer before
-timing. The engine (``higher.engine``, as ``sweep`` runs it) computes every column and
-flag on top: ``engine / minimal`` is what those cost, ``minimal / numba`` the most an
-engine on XLA:CPU could reach against the peer without another code generator.
+timing. The engine (``higher.engine``, as ``sweep`` runs it) computes the same columns
+(``Sim.columns``) and ``engine_all`` every column and flag: ``engine / minimal`` is what
+the engine's generality costs, ``engine_all / engine`` what the other columns cost, and
+``minimal / numba`` the most an engine on XLA:CPU could reach against the peer without
+another code generator.
 """
 
 from __future__ import annotations
@@ -192,6 +194,7 @@ def main(argv=None) -> list:
                 raise SystemExit("--rows must be a multiple of devices x --sub-rows")
             compiled, placed = MN.build(packed, args.steps, args.sub_rows, KERNELS[plant])
             engine, _ = H.engine(p, args.steps, dtype, plant=plant)
+            engine_all, _ = H.engine(p, args.steps, dtype, plant=plant, columns=())
             run_numba(P.pack(draw(2, dtype), params), 2)  # compile
             got = jax.device_get(compiled(placed))
             names = ("mae", "rmse", "max_abs_e", "peak_u", "diverged")
@@ -199,6 +202,7 @@ def main(argv=None) -> list:
             P.agree(dict(zip(names, got, strict=True)), want, dtype, f"{plant}: minimal")
             calls = {
                 "engine": engine,
+                "engine_all": engine_all,
                 "minimal": functools.partial(_run, compiled, placed),
                 "numba": functools.partial(run_numba, packed, args.steps),
             }
@@ -210,6 +214,7 @@ def main(argv=None) -> list:
                 "engine_vs_numba": rate["engine"] / rate["numba"],
                 "minimal_vs_numba": rate["minimal"] / rate["numba"],
                 "engine_vs_minimal": rate["engine"] / rate["minimal"],
+                "engine_all_vs_engine": rate["engine_all"] / rate["engine"],
             })  # fmt: skip
     print(
         f"# {args.rows} rows x {args.steps} steps, {W.cpu_model()}, {os.cpu_count()} CPUs, "

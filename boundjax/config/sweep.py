@@ -6,7 +6,8 @@ what is accepted, raised before any computation. A spec (see ``sweeps/*.toml``):
 
     [sweep]       name, seed, samples (draws per grid point), design, chunk_size,
                   trace_rows, trace_every
-    [sim]         n_steps, mode, integrator, substeps, dtype           (structure)
+    [sim]         n_steps, mode, integrator, substeps, dtype, flags,    (structure)
+                  columns (the metrics to compute; every one where not given)
     [scenario]    Ts, x0, band, x_max, transient
     [plant]       type = "cartpole" | "first_order" | a library plant, and its parameters;
                   or type = "python", source = "FILE.py:NAME" (``config.plantfile``)
@@ -56,7 +57,7 @@ from boundjax.config.registry import (
 from boundjax.engine.integrators import METHODS
 from boundjax.engine.ranges import check_tree
 from boundjax.engine.signals import ChannelSines, Sines
-from boundjax.engine.simulate import DTYPES, MODES, Scenario, Sim
+from boundjax.engine.simulate import DTYPES, MODES, Scenario, Sim, column_names
 
 DESIGNS = ("random", "lhs", "sobol")
 DISTRIBUTIONS = ("uniform", "loguniform", "normal")
@@ -245,7 +246,7 @@ def parse(raw: dict, extra: tuple = ()) -> SweepSpec:
     norm["axes"] = raw.get("axes", {})
     if sweep["trace_rows"]:
         try:
-            Sim(**{**sim_cfg, "trace_every": sweep["trace_every"]})
+            dataclasses.replace(sim, trace_every=sweep["trace_every"])
         except ValueError:
             v.fail("sweep.trace_every", sweep["trace_every"], "an integer dividing sim.n_steps")
     norm.update({k: raw[k] for k in extra if k in raw})
@@ -254,6 +255,7 @@ def parse(raw: dict, extra: tuple = ()) -> SweepSpec:
     if any(r >= spec.n_rows for r in sweep["trace_rows"]):
         v.fail("sweep.trace_rows", sweep["trace_rows"], f"row indices < {spec.n_rows}")
     check_in_dtype(spec)
+    _check_columns(spec, extra)
     return spec
 
 
@@ -340,10 +342,31 @@ def _sim(given: dict) -> tuple[dict, Sim]:
         v.choice(f"sim.{k}", cfg[k], accepted)
     for k in ("n_steps", "substeps"):
         v.integer(f"sim.{k}", cfg[k], 1)
+    names = cfg.pop("columns")  # kept in the digest only where given: older digests stay
+    if not isinstance(names, list | tuple):
+        v.fail("sim.columns", names, "a list of metric names (every metric where not given)")
+    if names:
+        cfg["columns"] = list(names)
     try:
-        return cfg, Sim(**cfg)
+        return cfg, Sim(**{**cfg, "columns": tuple(names)})
     except ValueError as err:
         raise v.SpecError(str(err).replace("Sim.", "sim.")) from None
+
+
+def _check_columns(spec: SweepSpec, extra: tuple) -> None:
+    """``sim.columns``: names this plant's metrics have, and only in a sweep's spec (the
+    other jobs read columns of their own)."""
+    names = spec.sim.columns
+    if not names:
+        return
+    jobs = [JOB_TABLES[t] for t in extra if t in JOB_TABLES]
+    if jobs:
+        v.fail("sim.columns", list(names), f"none in a spec for `{jobs[0]}` (it reads columns "
+               "of its own): leave sim.columns to `boundjax sweep` specs")  # fmt: skip
+    have = column_names(spec.sim, spec.nominal(spec.controllers[0]))
+    unknown = [n for n in names if n not in have]
+    if unknown:
+        v.fail("sim.columns", unknown[0], f"names of this plant's metrics: {', '.join(have)}")
 
 
 def _signal(sec: str, given: Any, inputs: int) -> dict:

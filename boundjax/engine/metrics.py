@@ -97,8 +97,9 @@ class Metrics:
     precision_sensitive: Any
 
     def columns(self) -> dict:
-        """Every metric by name (for an order-n plant, ``HigherMetrics.higher``'s too)."""
-        return dict(vars(self))
+        """Every metric by name (for an order-n plant, ``HigherMetrics.higher``'s too);
+        none that ``select`` left out."""
+        return {k: v for k, v in vars(self).items() if v is not None}
 
 
 @pytree_dataclass
@@ -110,9 +111,16 @@ class HigherMetrics(Metrics):
     higher: Any = None
 
     def columns(self) -> dict:
-        out = {k: v for k, v in vars(self).items() if k != "higher"}
+        out = {k: v for k, v in vars(self).items() if k != "higher" and v is not None}
         out.update(self.higher)
         return out
+
+
+# The metrics an m-input plant's rollout also reports per channel, as NAME_0, NAME_1, ...
+CHANNEL_COLUMNS = (
+    "mae", "rmse", "max_abs_e", "e_final", "entry_time", "settling_time",
+    "peak_u", "energy", "tv_u", "sign_changes",
+)  # fmt: skip
 
 
 @pytree_dataclass
@@ -124,10 +132,41 @@ class ChannelMetrics(HigherMetrics):
     channels: Any = None
 
     def columns(self) -> dict:
-        out = {k: v for k, v in vars(self).items() if k not in ("higher", "channels")}
+        out = {
+            k: v for k, v in vars(self).items() if k not in ("higher", "channels") and v is not None
+        }
         out.update(self.higher)
         out.update(self.channels)
         return out
+
+
+# What every selection keeps: a sweep's store counts its diverged rows, its reports cut
+# traces at the divergence time; n_samples and diverge_time cost no operation of their own.
+KEPT = ("n_samples", "diverged", "diverge_time")
+
+
+def select(metrics: Metrics, names: tuple) -> Metrics:
+    """``metrics`` with the columns ``names`` and ``KEPT`` only, the others None (and left
+    out of ``higher`` and ``channels``); ``()`` keeps every one. A compiled rollout that
+    returns the selection computes nothing that only the others need. An unknown name
+    is refused, with the names this plant's metrics have."""
+    if not names:
+        return metrics
+    have = metrics.columns()
+    unknown = [n for n in names if n not in have]
+    if unknown:
+        raise ValueError(
+            f"Sim.columns names {unknown[0]!r}, which this plant's rollout does not "
+            f"compute; accepted: {', '.join(have)}"
+        )
+    keep = {*names, *KEPT}
+    fields = {}
+    for k, v in vars(metrics).items():
+        if isinstance(v, dict):  # higher, channels: name -> value
+            fields[k] = {n: x for n, x in v.items() if n in keep}
+        else:
+            fields[k] = v if k in keep else None
+    return type(metrics)(**fields)
 
 
 def higher_names(order: int) -> tuple:

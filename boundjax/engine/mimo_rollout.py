@@ -29,10 +29,6 @@ from boundjax.engine.plants import f_and_g, inputs
 from boundjax.engine.signals import derivatives, stepped
 
 INF = jnp.inf
-CHANNEL_COLUMNS = (
-    "mae", "rmse", "max_abs_e", "e_final", "entry_time", "settling_time",
-    "peak_u", "energy", "tv_u", "sign_changes",
-)  # fmt: skip
 
 
 def _rate(m: int, xs: tuple, F, G, v) -> tuple:
@@ -266,6 +262,6 @@ def _finalize(scn, acc, chans, seen) -> M.ChannelMetrics:
         fields["holds_fbar"] = M.holds(seen[3] <= 1.0, one("fbar"), unknown)
         fields["holds_g_low"] = M.holds(-seen[4] >= 1.0, one("g_low"), unknown)
         fields["holds_gbar"] = M.holds(seen[5] <= 1.0, one("gbar"), unknown)
-    channels = {f"{k}_{i}": getattr(p, k) for i, p in enumerate(per) for k in CHANNEL_COLUMNS}
+    channels = {f"{k}_{i}": getattr(p, k) for i, p in enumerate(per) for k in M.CHANNEL_COLUMNS}
     higher = getattr(base, "higher", None) or {}
     return M.ChannelMetrics(**fields, higher=higher, channels=channels)

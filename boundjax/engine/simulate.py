@@ -62,6 +62,13 @@ class Sim:
             disturbance peaking between samples escapes, but 11-14 % faster on the
             reference workload (XLA:CPU, 32 768 rows x 500 steps, median of eight repeats)
             because the stage loop then carries no extremes.
+        columns: the metrics to compute, by name (``Metrics.columns()``'s, ``mae``,
+            ``holds_fbar``, ``mae_0``, ...); ``()`` computes every one. ``metrics.KEPT``
+            (diverged, diverge_time, n_samples) are always computed. The rollout returns
+            the others as None, and XLA leaves out of the compiled loop whatever only they
+            need (the assumption extremes at every stage, for one): four columns of the
+            DC motor run 1.2-1.4x, of the two-link arm 1.4-1.5x the trajectory-steps/s
+            of all (``python benchmarks/higher.py``, docs/performance.md).
     """
 
     n_steps: int
@@ -72,6 +79,7 @@ class Sim:
     dtype: str = "float64"
     checkpoint: bool = False
     flags: str = "stages"
+    columns: tuple = ()
 
     def __post_init__(self):
         def need(ok, field, value, accepted):
@@ -102,6 +110,15 @@ class Sim:
         need(self.dtype in DTYPES, "dtype", self.dtype, DTYPES)
         need(isinstance(self.checkpoint, bool), "checkpoint", self.checkpoint, "True or False")
         need(self.flags in FLAGS, "flags", self.flags, FLAGS)
+        names = self.columns
+        need(
+            isinstance(names, tuple)
+            and all(isinstance(c, str) for c in names)
+            and len(set(names)) == len(names),
+            "columns",
+            names,
+            "distinct metric names (Metrics.columns()) as a tuple, () for every metric",
+        )
 
 
 @pytree_dataclass
@@ -423,7 +440,14 @@ def rollout(sim: Sim, scn: Scenario):
 
         blocks = ks.reshape(-1, sim.trace_every)
         carry, trace = jax.lax.scan(block, carry0, blocks)
-    return finish(carry), trace
+    return M.select(finish(carry), sim.columns), trace
+
+
+def column_names(sim: Sim, scn: Scenario) -> tuple:
+    """Every metric name the rollout of ``scn`` (one trajectory) computes, without
+    running it (``jax.eval_shape``): what ``Sim.columns`` accepts for this plant."""
+    probe = dataclasses.replace(sim, n_steps=1, trace_every=0, dtype="float32", columns=())
+    return tuple(jax.eval_shape(functools.partial(rollout, probe), scn)[0].columns())
 
 
 def _finish(scn: Scenario, carry) -> M.Metrics:

@@ -18,6 +18,7 @@ Example:
 from __future__ import annotations
 
 from boundjax.engine import plants
+from boundjax.engine.metrics import CHANNEL_COLUMNS
 
 LABELS = {
     "mae": "MAE of e",
@@ -71,6 +72,11 @@ def metric_units(plant) -> dict:
     units.update(energy=f"{u}^2 s" if u else "s", max_abs_f=xdot)
     units.update(min_g=_join(xdot, u), max_g=_join(xdot, u))
     units.update(sign_changes="count", n_samples="count", diverged="flag")
+    # an m-input plant's per-channel columns NAME_i (``metrics.ChannelMetrics``): NAME's
+    # unit (the plant states one unit for all its outputs and one for all its inputs)
+    channels = plants.inputs(plant)
+    if channels > 1:
+        units.update({f"{k}_{i}": units[k] for k in CHANNEL_COLUMNS for i in range(channels)})
     return units
 
 
@@ -95,5 +101,9 @@ def field_unit(canonical: str, plant) -> str:
 
 def label(name: str, unit: str) -> str:
     """``max |e| (rad)``; no brackets for a dimensionless quantity."""
-    text = LABELS.get(name, name)
+    base, _, channel = name.rpartition("_")
+    if name not in LABELS and base in CHANNEL_COLUMNS and channel.isdigit():
+        text = f"{LABELS[base]}, channel {channel}"
+    else:
+        text = LABELS.get(name, name)
     return f"{text} ({unit})" if unit and unit not in ("flag", "count") else text

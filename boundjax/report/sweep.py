@@ -18,6 +18,7 @@ import pandas as pd
 
 from boundjax.config.registry import plant_parameters
 from boundjax.engine import units
+from boundjax.engine.metrics import KEPT
 from boundjax.report import markdown, plotting
 from boundjax.store import results
 
@@ -71,10 +72,10 @@ def statistics(df: pd.DataFrame, metrics: list, meta: dict | None = None) -> pd.
 
 
 def worst(df: pd.DataFrame, k: int = 10) -> pd.DataFrame:
-    """The k rows with the largest max |e| (diverged rows first)."""
-    order = df.assign(_d=df["diverged"].astype(int)).sort_values(
-        ["_d", "max_abs_e"], ascending=False
-    )
+    """The k rows with the largest max |e| (diverged rows first; only they where the
+    sweep's ``sim.columns`` leave max |e| out)."""
+    keys = ["_d", "max_abs_e"] if "max_abs_e" in df else ["_d"]
+    order = df.assign(_d=df["diverged"].astype(int)).sort_values(keys, ascending=False)
     return order.drop(columns="_d").head(k)
 
 
@@ -170,6 +171,14 @@ def _plant_name(table: dict) -> str:
     return f"`{table['source']}` (sha256 `{digest}`)"
 
 
+def _columns_text(names: tuple) -> str:
+    """What ``sim.columns`` computed, where it names a subset."""
+    if not names:
+        return ""
+    kept = [k for k in KEPT if k not in names]
+    return f"; columns computed: {', '.join(names)} (and {', '.join(kept)})"
+
+
 def fixed_lines(spec) -> list:
     """The fixed parameters as bullets: simulation (horizon, mode, integrator, dtype),
     scenario, plant, each controller's gains and bounds, the signals."""
@@ -187,7 +196,7 @@ def fixed_lines(spec) -> list:
     lines = [
         f"- simulation: horizon n_steps x Ts = {sim.n_steps} x {Ts}{T}; mode {sim.mode}; "
         f"integrator {sim.integrator} ({_plural(sim.substeps, 'substep')} per sample); "
-        f"dtype {sim.dtype}",
+        f"dtype {sim.dtype}{_columns_text(sim.columns)}",
         f"- scenario: x0 = {_x0_text(sc['x0'], swept, plant)}; band = "
         f"{_with_unit(sc['band'], band_unit)}; x_max = {markdown.num(sc['x_max'])} "
         f"(divergence bound on |x|); transient = {_with_unit(sc['transient'], 's')}",
@@ -245,8 +254,10 @@ def _figures(df: pd.DataFrame, axes: list, meta: dict, figs: Path) -> list:
     """Distributions, the diverged share against every axis, the metrics against every
     axis; returns the report lines that show them."""
     lines = []
-    plotting.save(plotting.distributions(df, METRICS, meta=meta), figs / "distributions.png")
-    lines += ["![](figures/distributions.png)", ""]
+    shown = [m for m in METRICS if m in df]  # a sweep's sim.columns may leave some out
+    if shown:
+        plotting.save(plotting.distributions(df, shown, meta=meta), figs / "distributions.png")
+        lines += ["![](figures/distributions.png)", ""]
     if not axes:
         return lines
     n_div = int(df["diverged"].astype(bool).sum())
@@ -257,7 +268,7 @@ def _figures(df: pd.DataFrame, axes: list, meta: dict, figs: Path) -> list:
     else:
         lines += [f"No row diverged (0 of {len(df)}): no divergence figure.", ""]
     live = df[~df["diverged"].astype(bool)]
-    for metric in ("max_abs_e", "mae"):
+    for metric in [m for m in ("max_abs_e", "mae") if m in df]:
         name = f"{metric}_vs_axes.png"
         title = (
             f"{plotting.column_label(metric, meta)}: median and 10-90 % band of the "
@@ -338,10 +349,12 @@ def write(spec, out: str | Path) -> Path:
     lines += _statistics_lines(df, meta)
     lines += _figures(df, axes, meta, figs)
     lines += _trace_figures(out, df, meta, figs)
-    cols = ["row", "controller", *axes, "mae", "max_abs_e", "peak_u", "diverged", "diverge_time"]
-    table = renamed(worst(df)[[c for c in cols if c in df]], meta)
+    shown = spec.sim.columns or ("mae", "max_abs_e", "peak_u")
+    cols = ["row", "controller", *axes, *shown, "diverged", "diverge_time"]
+    table = renamed(worst(df)[list(dict.fromkeys(c for c in cols if c in df))], meta)
+    by = "largest max |e|, diverged rows first" if "max_abs_e" in df else "diverged rows first"
     lines += [
-        "## Worst cases (largest max |e|, diverged rows first)",
+        f"## Worst cases ({by})",
         "",
         markdown.table(table, never=(plotting.column_label("diverge_time", meta),)),
         "",
