@@ -7,6 +7,7 @@ it), with the sin/cos range reductions (``round-nearest-even``) apart.
     python benchmarks/step_ops.py                       # the motor and the arm, float64
     python benchmarks/step_ops.py --plants arm --dtypes float32 float64
     python benchmarks/step_ops.py --minimal             # minimal_higher.py's kernels
+    python benchmarks/step_ops.py --peer-columns        # the engine with the peers' columns
 
 A static count, not a timing: it says where a change removed work (a range reduction
 the fusion duplicated, a select per stage) before any benchmark run, on a machine whose
@@ -63,9 +64,9 @@ def count(hlo: str, steps: int) -> collections.Counter:
     return out
 
 
-def _program(plant: str, dtype: str, steps: int, minimal: bool) -> str:
-    """The optimized HLO of the engine's batch runner on 512 rows of ``plant`` (with
-    ``minimal``: of ``minimal_higher``'s kernel)."""
+def _program(plant: str, dtype: str, steps: int, minimal: bool, columns: tuple = ()) -> str:
+    """The optimized HLO of the engine's batch runner on 512 rows of ``plant`` computing
+    ``columns`` (``Sim.columns``; with ``minimal``: of ``minimal_higher``'s kernel)."""
     import minimal as MN
     import minimal_higher as MH
 
@@ -76,7 +77,7 @@ def _program(plant: str, dtype: str, steps: int, minimal: bool) -> str:
     if minimal:
         return MN.build(P.pack(p, params), steps, 256, MH.KERNELS[plant])[0].as_text()
     scn = H.arm_scenario(p) if plant == "arm" else H.motor_scenario(p)
-    return W.Boundjax(scn, Sim(steps, dtype=dtype)).runner.compiled.as_text()
+    return W.Boundjax(scn, Sim(steps, dtype=dtype, columns=columns)).runner.compiled.as_text()
 
 
 def main(argv=None) -> list:
@@ -84,12 +85,16 @@ def main(argv=None) -> list:
     ap.add_argument("--plants", nargs="+", default=["motor", "arm"], choices=list(P.PLANTS))
     ap.add_argument("--dtypes", nargs="+", default=["float64"])
     ap.add_argument("--minimal", action="store_true", help="minimal_higher.py's kernels instead")
+    ap.add_argument(
+        "--peer-columns", action="store_true", help="the engine computing the peers' columns only"
+    )
     args = ap.parse_args(argv)
     W.setup_jax(devices=1)
     rows, steps = [], 97  # a trip count no other loop of the program has
     for plant in args.plants:
         for dtype in args.dtypes:
-            ops = count(_program(plant, dtype, steps, args.minimal), steps)
+            columns = P.METRICS if args.peer_columns else ()
+            ops = count(_program(plant, dtype, steps, args.minimal, columns), steps)
             size = collections.Counter()
             for (part, _), v in ops.items():
                 size[part] += v

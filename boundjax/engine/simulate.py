@@ -67,7 +67,7 @@ class Sim:
             (diverged, diverge_time, n_samples) are always computed. The rollout returns
             the others as None, and XLA leaves out of the compiled loop whatever only they
             need (the assumption extremes at every stage, for one): four columns of the
-            DC motor run 1.2-1.4x, of the two-link arm 1.4-1.5x the trajectory-steps/s
+            DC motor run 1.2-1.4x, of the two-link arm 1.3-1.9x the trajectory-steps/s
             of all (``python benchmarks/higher.py``, docs/performance.md).
     """
 
