@@ -163,7 +163,6 @@ def main(argv=None) -> list:
     ap.add_argument("--impls", nargs="+", default=impls, choices=impls)
     args = ap.parse_args(argv)
     W.setup_jax(args.devices)
-    import jax
 
     rows = []
     for plant in args.plants:
@@ -188,12 +187,8 @@ def main(argv=None) -> list:
                     "vs_best_peer": rate[name] / max(peers) if peers else math.nan,
                     "compile_s": comp.get(name, math.nan),
                 })  # fmt: skip
-    print(
-        f"# {', '.join(args.plants)}: {args.rows} rows x {args.steps} steps, "
-        f"{W.cpu_model()}, {os.cpu_count()} CPUs, jax {jax.__version__}, "
-        f"{len(jax.devices())} engine device(s), best of {args.repeats} interleaved repeats\n"
-    )
-    print(W.md_table(rows, list(rows[0])))
+    what = f"{', '.join(args.plants)}: {args.rows} rows x {args.steps} steps"
+    W.print_timed(what, rows, args.repeats)
     return rows
 
 

@@ -216,11 +216,7 @@ def main(argv=None) -> list:
                 "engine_vs_minimal": rate["engine"] / rate["minimal"],
                 "engine_all_vs_engine": rate["engine_all"] / rate["engine"],
             })  # fmt: skip
-    print(
-        f"# {args.rows} rows x {args.steps} steps, {W.cpu_model()}, {os.cpu_count()} CPUs, "
-        f"jax {jax.__version__}, best of {args.repeats} interleaved repeats\n"
-    )
-    print(W.md_table(rows, list(rows[0])))
+    W.print_timed(f"{args.rows} rows x {args.steps} steps", rows, args.repeats)
     return rows
 
 

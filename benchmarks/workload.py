@@ -440,6 +440,18 @@ def interleaved_best(calls: dict, repeats: int) -> dict:
     return best
 
 
+def print_timed(what: str, rows: list, repeats: int) -> None:
+    """``rows`` of ``interleaved_best`` timings as a Markdown table, under a header that
+    says ``what`` ran, on which machine, jax and devices, best of how many repeats."""
+    import jax
+
+    print(
+        f"# {what}, {cpu_model()}, {os.cpu_count()} CPUs, jax {jax.__version__}, "
+        f"{len(jax.devices())} engine device(s), best of {repeats} interleaved repeats\n"
+    )
+    print(md_table(rows, list(rows[0])))
+
+
 def md_table(rows: list, cols: list, fmt: dict | None = None) -> str:
     """A Markdown table of dicts (no tabulate dependency); floats as ``fmt[col]`` or .3g."""
     fmt = fmt or {}

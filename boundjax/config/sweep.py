@@ -54,10 +54,11 @@ from boundjax.config.registry import (
     plant_parameters,
     plant_type,
 )
+from boundjax.engine import metrics
 from boundjax.engine.integrators import METHODS
 from boundjax.engine.ranges import check_tree
 from boundjax.engine.signals import ChannelSines, Sines
-from boundjax.engine.simulate import DTYPES, MODES, Scenario, Sim, column_names
+from boundjax.engine.simulate import DTYPES, MODES, Scenario, Sim
 
 DESIGNS = ("random", "lhs", "sobol")
 DISTRIBUTIONS = ("uniform", "loguniform", "normal")
@@ -363,7 +364,7 @@ def _check_columns(spec: SweepSpec, extra: tuple) -> None:
     if jobs:
         v.fail("sim.columns", list(names), f"none in a spec for `{jobs[0]}` (it reads columns "
                "of its own): leave sim.columns to `boundjax sweep` specs")  # fmt: skip
-    have = column_names(spec.sim, spec.nominal(spec.controllers[0]))
+    have = metrics.names(spec.order, plant_type(spec.raw["plant"]).inputs)
     unknown = [n for n in names if n not in have]
     if unknown:
         v.fail("sim.columns", unknown[0], f"names of this plant's metrics: {', '.join(have)}")

@@ -140,6 +140,14 @@ class ChannelMetrics(HigherMetrics):
         return out
 
 
+def names(order: int, inputs: int = 1) -> tuple:
+    """Every column an order-n plant with ``inputs`` inputs has (``Metrics.columns()``'s),
+    derived from the structure alone: what ``Sim.columns`` accepts."""
+    scalar = tuple(f.name for f in dataclasses.fields(Metrics))
+    per = range(inputs) if inputs > 1 else ()
+    return scalar + higher_names(order) + tuple(f"{k}_{i}" for i in per for k in CHANNEL_COLUMNS)
+
+
 # What every selection keeps: a sweep's store counts its diverged rows, its reports cut
 # traces at the divergence time; n_samples and diverge_time cost no operation of their own.
 KEPT = ("n_samples", "diverged", "diverge_time")

@@ -443,13 +443,6 @@ def rollout(sim: Sim, scn: Scenario):
     return M.select(finish(carry), sim.columns), trace
 
 
-def column_names(sim: Sim, scn: Scenario) -> tuple:
-    """Every metric name the rollout of ``scn`` (one trajectory) computes, without
-    running it (``jax.eval_shape``): what ``Sim.columns`` accepts for this plant."""
-    probe = dataclasses.replace(sim, n_steps=1, trace_every=0, dtype="float32", columns=())
-    return tuple(jax.eval_shape(functools.partial(rollout, probe), scn)[0].columns())
-
-
 def _finish(scn: Scenario, carry) -> M.Metrics:
     """The metrics of the SISO scan's last carry."""
     ctrl = scn.controller

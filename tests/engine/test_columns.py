@@ -3,6 +3,7 @@
 import dataclasses
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -50,6 +51,19 @@ def test_selected_columns_are_every_columns_values(name):
     for k, v in got.items():
         np.testing.assert_allclose(np.asarray(v, float), np.asarray(want[k], float), rtol=1e-12,
                                    err_msg=k)  # fmt: skip
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_the_names_a_spec_accepts_are_the_rollouts_columns(name):
+    """``metrics.names`` (from the order and the inputs, what a spec is checked against)
+    lists the columns the traced rollout returns (which holds ``higher`` and
+    ``channels`` in the sorted order of JAX's dict pytrees)."""
+    spec = specmod.parse(small(name))
+    scn = specmod.batch(spec, spec.controllers[0], specmod.scenario_table(spec))
+    traced = tuple(jax.eval_shape(lambda s: rollout_batch(spec.sim, s), scn)[0].columns())
+    inputs = np.shape(scn.x0)[-1] // spec.order
+    names = M.names(spec.order, inputs)
+    assert len(names) == len(traced) and set(names) == set(traced)
 
 
 def test_a_selection_leaves_what_it_does_not_need_out_of_the_program():

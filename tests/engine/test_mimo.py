@@ -256,7 +256,7 @@ def test_channel_sines_take_channels_apart():
     assert isinstance(sig.channel(0), Sines)
 
 
-def _two_sines(t, p):
+def _custom_sine(t, p):
     return p[0] * jnp.sin(p[1] * t)
 
 
@@ -272,6 +272,6 @@ def test_stepped_signals_are_the_signal_at_t_and_t_plus_dt():
         # either way the argument omega t + phase is rounded: a few ulp of it
         atol = 4 * np.finfo(float).eps * (1 + 2.5 * (t + dt)) * 1.5
         np.testing.assert_allclose([float(v) for v in at(t)], want, rtol=0, atol=atol)
-    other = Custom(params=(2.0, 3.0), fn=_two_sines)
+    other = Custom(params=(2.0, 3.0), fn=_custom_sine)
     got = [float(v) for v in stepped(other, dt)(1.5)]
     assert got == [float(other(1.5)), float(other(1.5 + dt))]
